@@ -1,0 +1,1 @@
+"""dpgs-ti: sparse-view surface reconstruction with planar 3D Gaussian Splatting in Taichi."""

@@ -1,0 +1,91 @@
+"""The one place that calls ``ti.init``.
+
+The backend and the floating-point type are process-wide settings. ``init`` is idempotent for
+the same settings and refuses to switch them later in the process (Taichi fields and compiled
+kernels cannot follow such a switch).
+
+Precedence: an explicit argument, then the environment (``DPGS_ARCH``, ``DPGS_DTYPE``), then the
+defaults (``auto`` and ``f32``). ``auto`` picks CUDA when Taichi finds it and the CPU otherwise.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import taichi as ti
+
+ARCH_ENV = "DPGS_ARCH"
+DTYPE_ENV = "DPGS_DTYPE"
+ARCHS = ("auto", "cpu", "cuda", "vulkan")
+DTYPES = ("f32", "f64")
+
+
+@dataclass(frozen=True)
+class Settings:
+    arch: str  # resolved backend: "cpu", "cuda" or "vulkan"
+    dtype: str  # "f32" or "f64"
+    debug: bool
+
+    @property
+    def real(self):
+        """The Taichi float type of every field and kernel."""
+        return ti.f64 if self.dtype == "f64" else ti.f32
+
+    @property
+    def np_real(self):
+        import numpy as np
+
+        return np.float64 if self.dtype == "f64" else np.float32
+
+
+_settings: Settings | None = None
+
+
+def _resolve(value: str | None, env: str, default: str, allowed: tuple) -> str:
+    chosen = value if value is not None else os.environ.get(env, default)
+    chosen = chosen.strip().lower()
+    if chosen not in allowed:
+        source = "argument" if value is not None else f"environment variable {env}"
+        raise ValueError(f"{source} is {chosen!r}; expected one of {', '.join(allowed)}")
+    return chosen
+
+
+def _start(arch: str, real, debug: bool) -> str:
+    if arch == "auto":
+        try:
+            ti.init(arch=ti.cuda, default_fp=real, debug=debug, offline_cache=True, log_level=ti.WARN)
+        except Exception:  # Taichi raises a plain RuntimeError when CUDA is absent
+            ti.init(arch=ti.cpu, default_fp=real, debug=debug, offline_cache=True, log_level=ti.WARN)
+        # Taichi silently falls back to the CPU when CUDA is missing; report what it really chose.
+        return "cuda" if ti.lang.impl.current_cfg().arch == ti.cuda else "cpu"
+    backend = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch]
+    ti.init(arch=backend, default_fp=real, debug=debug, offline_cache=True, log_level=ti.WARN)
+    got = ti.lang.impl.current_cfg().arch
+    if got != backend:
+        raise RuntimeError(f"arch={arch!r} was requested but Taichi could not start it (it chose {got})")
+    return arch
+
+
+def init(arch: str | None = None, dtype: str | None = None, debug: bool = False) -> Settings:
+    """Start Taichi once for the process and return the settings in force."""
+    global _settings
+    arch = _resolve(arch, ARCH_ENV, "auto", ARCHS)
+    dtype = _resolve(dtype, DTYPE_ENV, "f32", DTYPES)
+    if _settings is not None:
+        same_arch = arch in ("auto", _settings.arch)
+        if not (same_arch and dtype == _settings.dtype and debug == _settings.debug):
+            raise RuntimeError(
+                f"Taichi already runs with arch={_settings.arch}, dtype={_settings.dtype}, "
+                f"debug={_settings.debug}; cannot switch to arch={arch}, dtype={dtype}, debug={debug}"
+            )
+        return _settings
+    real = ti.f64 if dtype == "f64" else ti.f32
+    resolved = _start(arch, real, debug)
+    _settings = Settings(arch=resolved, dtype=dtype, debug=debug)
+    return _settings
+
+
+def settings() -> Settings:
+    """The settings in force, starting Taichi with the defaults if nothing started it yet."""
+    return _settings if _settings is not None else init()

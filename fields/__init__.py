@@ -1,0 +1,1 @@
+"""Taichi field layouts: the Gaussian store and the per-view buffers, nothing else."""
