@@ -52,16 +52,16 @@ def _resolve(value: str | None, env: str, default: str, allowed: tuple) -> str:
 
 
 def _start(arch: str, real, debug: bool) -> str:
+    def start(backend):
+        ti.init(arch=backend, default_fp=real, debug=debug, offline_cache=True, log_level=ti.WARN,
+                unrolling_limit=0)
+        return ti.lang.impl.current_cfg().arch
+
     if arch == "auto":
-        try:
-            ti.init(arch=ti.cuda, default_fp=real, debug=debug, offline_cache=True, log_level=ti.WARN)
-        except Exception:  # Taichi raises a plain RuntimeError when CUDA is absent
-            ti.init(arch=ti.cpu, default_fp=real, debug=debug, offline_cache=True, log_level=ti.WARN)
-        # Taichi silently falls back to the CPU when CUDA is missing; report what it really chose.
-        return "cuda" if ti.lang.impl.current_cfg().arch == ti.cuda else "cpu"
+        # Taichi falls back to the CPU by itself when CUDA is missing; report what it chose.
+        return "cuda" if start(ti.cuda) == ti.cuda else "cpu"
     backend = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch]
-    ti.init(arch=backend, default_fp=real, debug=debug, offline_cache=True, log_level=ti.WARN)
-    got = ti.lang.impl.current_cfg().arch
+    got = start(backend)
     if got != backend:
         raise RuntimeError(f"arch={arch!r} was requested but Taichi could not start it (it chose {got})")
     return arch

@@ -59,7 +59,8 @@ class ProjectedBuffers:
     mean2d (2) pixels; conic (3) inverse 2-D covariance (a, b, c) with power = -(a dx^2 + c dy^2)/2
     - b dx dy; opacity activated; depth camera z; color (3) RGB from SH; normal (3) camera-space
     normal facing the camera; dist plane distance -n . p_c; absgrad2d (2) the AbsGS statistic.
-    radius (int pixels, 0 = culled) and tile rectangle come from binning.
+    radius (int pixels, 0 = culled) and the tile rectangle are computed with the projection;
+    order holds the visible Gaussians' ids sorted by depth (written by binning).
     """
 
     def __init__(self, capacity: int, slots: int = 2):
@@ -76,6 +77,7 @@ class ProjectedBuffers:
         self.absgrad2d = ti.Vector.field(2, real, shape=shape)
         self.radius = ti.field(ti.i32, shape=shape)
         self.rect = ti.Vector.field(4, ti.i32, shape=shape)  # tile x0, y0, x1, y1 (inclusive)
+        self.order = ti.field(ti.i32, shape=shape)  # Gaussian ids sorted front to back (binning)
 
 
 class TileLists:

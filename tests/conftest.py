@@ -7,3 +7,22 @@ from dpgs_ti import arch
 
 def pytest_configure(config):
     arch.init(arch=os.environ.get("DPGS_TEST_ARCH", "cpu"), dtype="f64")
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def renderer():
+    """One renderer for the whole session (new field objects would recompile every kernel)."""
+    from dpgs_ti.render import Renderer
+
+    return Renderer(48, 64)
+
+
+@pytest.fixture(scope="session")
+def store():
+    """One Gaussian store (SH degree 3) shared by the renderer tests; each test sets its Gaussians."""
+    from fields.gaussians import GaussianStore
+
+    return GaussianStore(64, sh_degree=3)

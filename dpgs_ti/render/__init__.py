@@ -1,0 +1,142 @@
+"""Differentiable planar-Gaussian splatting.
+
+    renderer = Renderer(height, width)                 # frame buffers for 2 views at once
+    renderer.render(store, camera, slot=0)             # without gradients, outside any Tape
+    with ti.ad.Tape(loss):
+        renderer.render(store, camera, slot=0)         # projection (Taichi AD) + blend (hand-written)
+        some_loss_kernel(renderer.frames, ...)         # writes loss[None]
+    # store.mean.grad, quat.grad, log_scale.grad, opacity.grad, sh.grad now hold dL/dparam
+
+Outputs land in ``renderer.frames`` (fields.frame.FrameBuffers) at the given slot: colour,
+alpha, blended camera-space normal, plane distance and unbiased depth (see blend.py, project.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import taichi as ti
+
+from dpgs_ti import arch
+from dpgs_ti.camera import Camera
+from dpgs_ti.config import RasterConfig
+from dpgs_ti.render.binning import (clear_tile_counts, count_per_tile, depth_order, read_depths,
+                                    scan_tile_counts, scatter_in_depth_order, write_order)
+from dpgs_ti.render.blend import blend_kernels, clear_absgrad, unbiased_depth
+from dpgs_ti.render.project import projection_kernel
+from fields.frame import FrameBuffers, ProjectedBuffers, TileLists
+from fields.gaussians import GaussianStore
+
+
+class Renderer:
+    """Owns the per-view buffers of up to ``slots`` views of at most ``height`` x ``width`` pixels."""
+
+    def __init__(self, height: int, width: int, slots: int = 2, cfg: RasterConfig = RasterConfig(),
+                 capacity: int = 1024):
+        arch.settings()
+        self.cfg = cfg
+        self.frames = FrameBuffers(height, width, slots)
+        self.proj = ProjectedBuffers(capacity, slots)
+        t = cfg.tile_size
+        self.max_tiles = ((width + t - 1) // t) * ((height + t - 1) // t)
+        self.tiles = TileLists(self.max_tiles, max(4 * capacity, 1 << 16), slots)
+        self.last_counts = [dict() for _ in range(slots)]  # intersections / visible per slot
+
+        @ti.ad.grad_replaced
+        def blend(slot, geometry, width, height, background):
+            forward, _ = blend_kernels(self.cfg, geometry)
+            forward(slot, width, height, background, *self._blend_args())
+
+        @ti.ad.grad_for(blend)
+        def blend_grad(slot, geometry, width, height, background):
+            _, backward = blend_kernels(self.cfg, geometry)
+            p = self.proj
+            backward(slot, width, height, background, self.tiles.ids, self.tiles.ranges, p.mean2d, p.conic,
+                     p.opacity, p.color, p.normal, p.dist, p.absgrad2d, *self._frame_args())
+
+        self._blend = blend
+
+    def _frame_args(self):
+        f = self.frames
+        return f.color, f.alpha, f.normal, f.dist, f.final_T, f.n_walked
+
+    def _blend_args(self):
+        p = self.proj
+        return (self.tiles.ids, self.tiles.ranges, p.mean2d, p.conic, p.opacity, p.color, p.normal, p.dist,
+                *self._frame_args())
+
+    # -- buffer growth --------------------------------------------------------------------------
+    def _ensure_gaussian_capacity(self, n: int):
+        if n > self.proj.capacity:
+            cap = self.proj.capacity
+            while cap < n:
+                cap *= 2
+            self.proj = ProjectedBuffers(cap, self.frames.slots)
+
+    def _ensure_list_capacity(self, k: int):
+        if k > self.tiles.capacity:
+            cap = self.tiles.capacity
+            while cap < k:
+                cap *= 2
+            old = self.tiles
+            self.tiles = TileLists(self.max_tiles, cap, self.frames.slots)
+            # keep the other slots' lists (a reference view's backward may still need them)
+            ids = np.zeros((old.slots, cap), dtype=np.int32)
+            ids[:, : old.capacity] = old.ids.to_numpy()
+            self.tiles.ids.from_numpy(ids)
+            self.tiles.ranges.from_numpy(old.ranges.to_numpy())
+            self.tiles.cursor.from_numpy(old.cursor.to_numpy())
+
+    # -- stages ---------------------------------------------------------------------------------
+    def _project(self, store: GaussianStore, camera: Camera, slot: int, sh_degree: int):
+        p = self.proj
+        project = projection_kernel(self.cfg, store.n_sh)
+        project(store.count, slot, store.mean, store.quat, store.log_scale, store.opacity, store.sh,
+                p.mean2d, p.conic, p.opacity, p.color, p.normal, p.dist, p.depth, p.radius, p.rect,
+                ti.math.mat3(camera.R), ti.math.vec3(camera.t), ti.math.vec3(camera.center),
+                ti.math.vec4(camera.fx, camera.fy, camera.cx, camera.cy), camera.width, camera.height,
+                camera.near, camera.far, sh_degree)
+
+    @ti.ad.no_grad
+    def _bin(self, n: int, slot: int, width: int, height: int):
+        t = self.cfg.tile_size
+        tiles_x = (width + t - 1) // t
+        n_tiles = tiles_x * ((height + t - 1) // t)
+        p = self.proj
+        clear_tile_counts(slot, n_tiles, self.tiles.cursor)
+        count_per_tile(n, slot, tiles_x, p.radius, p.rect, self.tiles.cursor)
+        total = scan_tile_counts(slot, n_tiles, self.tiles.cursor, self.tiles.ranges)
+        self._ensure_list_capacity(total)
+        if total > 0:
+            depths = np.empty(n, dtype=arch.settings().np_real)
+            read_depths(n, slot, p.radius, p.depth, depths)
+            order = depth_order(depths)
+            write_order(len(order), slot, order, p.order)
+            scatter_in_depth_order(len(order), slot, tiles_x, p.order, p.rect, self.tiles.cursor, self.tiles.ids)
+        else:
+            order = ()
+        self.last_counts[slot] = {"intersections": total, "visible": len(order)}
+        clear_absgrad(n, slot, p.absgrad2d)
+
+    def render(self, store: GaussianStore, camera: Camera, slot: int = 0, background=(0.0, 0.0, 0.0),
+               geometry: bool = True, sh_degree: int | None = None):
+        """Render ``store`` seen by ``camera`` into frame slot ``slot``.
+
+        geometry: also blend normal and distance and compute the unbiased depth (False: colour and
+        alpha only, faster). sh_degree: active SH degree (default: all the store has).
+        Under a ti.ad.Tape the call is recorded and the backward reaches the store's parameters.
+        """
+        if not self.frames.fits(camera.height, camera.width):
+            raise ValueError(f"camera {camera.name!r} is {camera.width}x{camera.height}, larger than the "
+                             f"renderer's {self.frames.width}x{self.frames.height} buffers")
+        if not 0 <= slot < self.frames.slots:
+            raise ValueError(f"slot {slot} outside 0..{self.frames.slots - 1}")
+        degree = store.sh_degree if sh_degree is None else min(int(sh_degree), store.sh_degree)
+        self._ensure_gaussian_capacity(store.capacity)
+        self._project(store, camera, slot, degree)
+        self._bin(store.count, slot, camera.width, camera.height)
+        self.frames.sizes[slot] = (camera.height, camera.width)
+        self._blend(slot, geometry, camera.width, camera.height, ti.math.vec3(*background))
+        if geometry:
+            unbiased_depth(slot, camera.width, camera.height,
+                           ti.math.vec4(camera.fx, camera.fy, camera.cx, camera.cy), self.cfg.depth_eps,
+                           self.frames.normal, self.frames.dist, self.frames.depth)

@@ -1,0 +1,112 @@
+"""Renderer gradients (projection autodiff + hand-written blend backward under one ti.ad.Tape)
+against central finite differences in float64."""
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from dpgs_ti.camera import Camera
+
+H, W = 21, 35  # 3 x 2 tiles, the last row and column partial
+
+
+@pytest.fixture(scope="module")
+def cotangents():
+    rng = np.random.default_rng(11)
+    fields = dict(color=ti.Vector.field(3, float, shape=(H, W)), normal=ti.Vector.field(3, float, shape=(H, W)),
+                  alpha=ti.field(float, shape=(H, W)), dist=ti.field(float, shape=(H, W)),
+                  depth=ti.field(float, shape=(H, W)))
+    for f in fields.values():
+        f.from_numpy(rng.normal(size=f.shape + ((f.n,) if isinstance(f, ti.MatrixField) else ())))
+    return fields
+
+
+@ti.kernel
+def weighted_sum(loss: ti.template(), geometry: ti.template(), w_color: ti.template(), w_alpha: ti.template(),
+                 w_normal: ti.template(), w_dist: ti.template(), w_depth: ti.template(), color: ti.template(),
+                 alpha: ti.template(), normal: ti.template(), dist: ti.template(), depth: ti.template()):
+    for y, x in ti.ndrange(H, W):
+        v = w_color[y, x].dot(color[0, y, x]) + w_alpha[y, x] * alpha[0, y, x]
+        if ti.static(geometry):
+            v += w_normal[y, x].dot(normal[0, y, x]) + w_dist[y, x] * dist[0, y, x] + w_depth[y, x] * depth[0, y, x]
+        loss[None] += v
+
+
+def make_scene(seed, n=12):
+    rng = np.random.default_rng(seed)
+    params = dict(mean=rng.normal(size=(n, 3)) * 0.4, quat=rng.normal(size=(n, 4)),
+                  log_scale=rng.uniform(-2.0, -1.0, size=(n, 3)), opacity=rng.normal(size=n),
+                  sh=rng.normal(size=(n, 16, 3)) * 0.3)
+    cam = Camera.look_at([0.1, 0.2, -3], [0, 0, 0], [0, -1, 0], 50.0, 52.0, 17.3, 10.1, W, H)
+    return params, cam
+
+
+def check_gradients(renderer, store, cotangents, seed, geometry, entries_per_kind=10):
+    params, cam = make_scene(seed)
+    store.set_params(**params)
+    loss = ti.field(float, shape=(), needs_grad=True)
+    f = renderer.frames
+    c = cotangents
+    args = (c["color"], c["alpha"], c["normal"], c["dist"], c["depth"], f.color, f.alpha, f.normal, f.dist, f.depth)
+
+    def value():
+        renderer.render(store, cam, 0, background=(0.1, 0.2, 0.3), geometry=geometry)
+        loss[None] = 0.0
+        weighted_sum(loss, geometry, *args)
+        return loss[None]
+
+    with ti.ad.Tape(loss):
+        renderer.render(store, cam, 0, background=(0.1, 0.2, 0.3), geometry=geometry)
+        weighted_sum(loss, geometry, *args)
+    rng = np.random.default_rng(seed + 100)
+    eps = 1e-6
+    for kind, fld in store.params.items():
+        analytic = fld.grad.to_numpy()[: store.count]
+        base = fld.to_numpy()
+        flat = np.array(list(np.ndindex(analytic.shape)))
+        picks = flat[rng.choice(len(flat), size=min(entries_per_kind, len(flat)), replace=False)]
+        numeric, expect = [], []
+        for idx in map(tuple, picks):
+            for sign in (1, -1):
+                moved = base.copy()
+                moved[idx] += sign * eps
+                fld.from_numpy(moved)
+                numeric.append(value())
+            expect.append(analytic[idx])
+        fld.from_numpy(base)
+        fd = (np.array(numeric[0::2]) - np.array(numeric[1::2])) / (2 * eps)
+        err = np.linalg.norm(np.array(expect) - fd) / max(np.linalg.norm(fd), 1e-12)
+        assert np.linalg.norm(fd) > 1e-6, f"{kind}: the sampled entries have no gradient; the test would be empty"
+        assert err < 1e-4, f"{kind}: relative error {err:.2e}\nanalytic {np.array(expect)}\nnumeric  {fd}"
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_all_channels_gradients_match_finite_differences(renderer, store, cotangents, seed):
+    check_gradients(renderer, store, cotangents, seed, geometry=True)
+
+
+def test_colour_only_gradients_match_finite_differences(renderer, store, cotangents):
+    check_gradients(renderer, store, cotangents, 2, geometry=False)
+
+
+def test_depth_gradient_reaches_the_plane_parameters(renderer, store, cotangents):
+    """d(sum depth)/d(mean) of a flat Gaussian moves the plane along its normal."""
+    from tests.test_render_forward import flat_gaussian_on_plane
+
+    params = flat_gaussian_on_plane([0.0, 0.0, -1.0], [0.0, 0.0, 0.0], size=0.5)
+    cam = Camera.look_at([0, 0, -3], [0, 0, 0], [0, -1, 0], 50.0, 50.0, 17.0, 10.0, W, H)
+    store.set_params(**params)
+    loss = ti.field(float, shape=(), needs_grad=True)
+    ones = ti.field(float, shape=(H, W))
+    ones.fill(1.0)
+    zeros3 = ti.Vector.field(3, float, shape=(H, W))
+    zeros = ti.field(float, shape=(H, W))
+    f = renderer.frames
+    with ti.ad.Tape(loss):
+        renderer.render(store, cam, 0)
+        weighted_sum(loss, True, zeros3, zeros, zeros3, zeros, ones, f.color, f.alpha, f.normal, f.dist, f.depth)
+    g = store.mean.grad.to_numpy()[0]
+    covered = (f.to_numpy(0)["alpha"] > 0).sum()
+    # moving the plane away from the camera (+z) deepens every covered pixel by the same amount
+    assert g[2] == pytest.approx(covered, rel=1e-6)
+    assert abs(g[0]) < 1e-6 * covered and abs(g[1]) < 1e-6 * covered
