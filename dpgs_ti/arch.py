@@ -67,6 +67,42 @@ def _start(arch: str, real, debug: bool) -> str:
     return arch
 
 
+_destroyed_trees: set = set()
+
+
+def _skip_destroyed_trees():
+    """Work around Taichi 1.7.4: ti.ad.Tape clears the gradients of *every* SNode tree the program
+    ever finalized, destroyed ones included, and crashes on those (the Gaussian store destroys its
+    old tree when it grows). Destroyed tree ids are tracked until Taichi hands the id out again,
+    and the trees Taichi enumerates skip them."""
+    from taichi._snode import fields_builder, snode_tree
+    from taichi.lang import impl, snode
+
+    builder, tree = fields_builder.FieldsBuilder, snode_tree.SNodeTree
+    if getattr(builder, "_dpgs_patched", False):
+        return
+    finalize, destroy = builder._finalize, tree.destroy
+
+    def tracked_finalize(self, raise_warning, compile_only):
+        new = finalize(self, raise_warning, compile_only)
+        _destroyed_trees.discard(new.id)
+        return new
+
+    def tracked_destroy(self):
+        tree_id = self.id
+        destroy(self)
+        _destroyed_trees.add(tree_id)
+
+    def live_roots(cls):
+        prog = impl.get_runtime().prog
+        return [snode.SNode(prog.get_snode_root(i)) for i in range(prog.get_snode_tree_size())
+                if i not in _destroyed_trees]
+
+    builder._finalize, tree.destroy = tracked_finalize, tracked_destroy
+    builder._finalized_roots = classmethod(live_roots)
+    builder._dpgs_patched = True
+
+
 def init(arch: str | None = None, dtype: str | None = None, debug: bool = False) -> Settings:
     """Start Taichi once for the process and return the settings in force."""
     global _settings
@@ -82,6 +118,7 @@ def init(arch: str | None = None, dtype: str | None = None, debug: bool = False)
         return _settings
     real = ti.f64 if dtype == "f64" else ti.f32
     resolved = _start(arch, real, debug)
+    _skip_destroyed_trees()
     _settings = Settings(arch=resolved, dtype=dtype, debug=debug)
     return _settings
 

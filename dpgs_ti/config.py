@@ -9,7 +9,7 @@ Sources are abbreviated: [paper] = ../shared/paper/DP-GS.tex; [method §x] / [re
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields, is_dataclass, replace
+from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 
 
 @dataclass(frozen=True)
@@ -26,6 +26,10 @@ class RasterConfig:
     eigen_clamp: float = 0.1  # lambda = mid +- sqrt(max(0.1, mid^2 - det)) (Inria; gsplat 0.01) [renderer §3.7]
     mask_clamp_gradient: bool = True  # zero d alpha/d(o G) where the 0.99 clamp is active (gsplat) [renderer §3.7]
     depth_eps: float = 1e-8  # D = Dist / -(N . r + 1e-8) (PGSR) [method §2.2]
+    # blend kernels: "rows" = a tile row of 16 pixels as SIMD lanes, inline exp, row skipping and
+    # per-intersection gradient sums (CPU-tuned); "pixels" = a thread per pixel (any arch);
+    # "auto" = rows on the CPU, pixels elsewhere [renderer §2.10, §6.2]
+    blend_variant: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -55,3 +59,490 @@ def override(cfg, changes: dict):
         updates[key] = override(current, value) if is_dataclass(current) and isinstance(value, dict) else value
     return replace(cfg, **updates)
 
+
+
+# ---------------------------------------------------------------------------------------------
+# Scenes: loaders, normal priors from files and the initial point cloud (scenes/) [data §2, §3]
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SceneLoadConfig:
+    """How the DTU/COLMAP loaders build cameras (scenes/dtu.py, scenes/colmap.py)."""
+
+    # near = max(d - m r, 0.01 r), far = d + m r for a camera at distance d from the centre of the
+    # scene's bounding sphere of radius r; m > 1 keeps the DTU table, which pokes out of the unit
+    # sphere, inside the depth range (our choice, not from a reference).
+    depth_range_margin: float = 2.0
+    # |K[0,1]| / fx below which the skew of a decomposed world_mat is dropped (recorded in
+    # Scene.meta["max_dropped_skew"]); cv2.decomposeProjectionMatrix leaves ~1e-12 of round-off.
+    max_dropped_skew: float = 1e-4
+    # COLMAP scenes: the unit sphere is the cameras' bounding sphere enlarged by this factor
+    # (getNerfppNorm of Inria 3DGS / 2DGS uses 1.1 [eval §1.5]).
+    camera_sphere_enlarge: float = 1.1
+
+
+@dataclass(frozen=True)
+class NormalPriorConfig:
+    """How normal-prior files are read and checked (scenes/priors.py) [data §3]."""
+
+    frame: str = "camera"  # "camera" or "world": the frame the stored vectors are expressed in
+    # Axes of the stored vectors in terms of ours (OpenCV: x right, y down, z forward):
+    # "opencv" = "+x+y+z"; "opengl" = "+x-y-z" (x right, y up, z towards the viewer, as Omnidata
+    # and most normal-map PNGs store them); or any signed permutation such as "+x-y-z".
+    axes: str = "opencv"
+    # Allowed | |n| - 1 | per pixel. Float files: float16 storage rounds to ~5e-4. 8-bit PNG: each
+    # channel is off by up to 1/255 after mapping to [-1, 1], so |n| is off by up to sqrt(3)/255.
+    unit_tolerance_float: float = 1e-3
+    unit_tolerance_8bit: float = 0.02
+    unit_tolerance_16bit: float = 1e-3
+
+
+@dataclass(frozen=True)
+class ColmapInitConfig:
+    """pycolmap known-pose triangulation (scenes/init_points.py), calls as in [data §2.2]."""
+
+    max_num_features: int = 8192  # SIFT features per image [data §2.2]
+    num_threads: int = 2  # CPU threads for SIFT extraction and matching [data §2.2]
+    # Keep two-view tracks: with 3 views about 70% of the points are lost otherwise [data §2.2].
+    ignore_two_view_tracks: bool = False
+    # init="auto" falls back (loudly) to random points when COLMAP gives fewer points (our choice).
+    min_points: int = 100
+
+
+@dataclass(frozen=True)
+class RandomInitConfig:
+    """Random points in the visual hull (scenes/init_points.py)."""
+
+    num_points: int = 100_000  # Inria 3DGS's random init of synthetic scenes uses 100k points
+    seed: int = 0
+    batch: int = 200_000  # candidates drawn per rejection-sampling round
+    max_rounds: int = 200  # give up (with an error) when the hull is this hard to hit
+
+
+# ---- depth confidence, normal-guided propagation, abnormal depth-edge smoothing (issue 4) -----------
+
+
+@dataclass(frozen=True)
+class NeighbourConfig:
+    """Which training cameras serve as source views for a reference view ([method §2.5])."""
+
+    count: int = 1  # source views per reference; confidence is max-combined over them [method §4; issue 4]
+    max_angle_deg: float = 30.0  # preferred: optical axes within 30 deg (PGSR scene/__init__.py) [method §2.5]
+    min_distance: float = 0.01  # preferred: centres 0.01 < d < 1.5 apart, scene units (PGSR) [method §2.5]
+    max_distance: float = 1.5  # cameras outside these bounds are used only when no camera passes [method §2.5]
+
+
+@dataclass(frozen=True)
+class ConfidenceConfig:
+    """Depth confidence C = C_geo * C_pho and its mask ([paper §3.1.1], [method §2.5, §2.6, §4.2])."""
+
+    tau: float = 0.6  # mask M = [C > tau] [paper, Implementation Details]
+    max_reprojection_px: float = 1.0  # C_geo = exp(-e) for e <= 1 px, else 0 [paper eq. C_geo; method §2.5]
+    min_source_depth: float = 1e-6  # z <= this: behind a camera, reprojection invalid (our choice; PGSR 0.1) [method §2.5]
+    patch_radius: int = 3  # 7x7 NCC patch (PGSR multi_view_patch_size = 3) [method §2.6]
+    # C_pho = clamp(signed NCC, 0, 1): anti-correlated patches count as 0 (PGSR's NCC^2 would call
+    # them consistent); the paper does not say which -- flagged in [method §2.6, §4.2].
+    ncc_eps: float = 1e-8  # added to var_r * var_s (PGSR lncc); a flat patch has NCC 0 [method §2.6]
+
+
+@dataclass(frozen=True)
+class PropagationConfig:
+    """Normal-guided depth propagation from the confident anchors ([paper §3.1.2], [method §4.3])."""
+
+    # t = 10 [paper, Implementation Details; ablation table in method §0]; a count per training
+    # iteration, not a schedule, so scale_iterations leaves it alone ("scale": None)
+    iterations: int = field(default=10, metadata={"scale": None})
+    # Rays are the z = 1 rays of the depth convention; |n . r_hat| below this cosine (ray within
+    # ~3 deg of the plane) makes d_i = d_j (n.r_j)/(n.r_i) unstable, so that proposal is rejected.
+    grazing_cos: float = 0.05  # [method §4.3: "reject grazing, |n.r| tiny"; IronDepth clamps 1e-8]
+    normal_agreement_cos: float = 0.9  # neighbour j proposes only if n_i . n_j >= 0.9 (~26 deg) [method §4.3]
+
+
+@dataclass(frozen=True)
+class EdgeConfig:
+    """Abnormal depth edges (depth edge AND NOT prior-normal edge) and the L_ds pairs ([paper §3.2],
+    [method §4.4]). The paper gives neither detectors nor thresholds; these are our choices."""
+
+    # Depth edge: max over the 4-neighbours j of |D_j - D_i| / D_i. A plane seen 80 deg off-axis
+    # changes depth by tan(80)/f ~ 0.4 % per pixel at f ~ 1450 px (DTU at 800x600), so 1 % per
+    # pixel flags steps, not slanted surfaces.
+    depth_relative_step: float = 0.01
+    # Prior-normal edge: angle between the normals one pixel left/right (above/below) of i. A
+    # crease blurred by the network over a few pixels still turns by > 10 deg across 2 px.
+    normal_edge_deg: float = 10.0
+    normal_edge_dilation: int = 2  # px; tolerates a depth edge a pixel or two off the prior's edge
+    min_alpha: float = 0.5  # pixels with accumulated opacity below this have no depth to test
+    sample_count: int = 4096  # L_ds pairs per iteration at most ("all or up to a few thousand") [method §4.4]
+    partner_radius: int = 3  # partner j uniform in the (2r+1)^2 window around i, j != i [method §4.4]
+
+
+@dataclass(frozen=True)
+class GeometryLossConfig:
+    """Weights of the geometric losses in L = L_rgb + 0.5 L_dp + 0.03 L_ds + 0.1 L_normal [paper eq. 12]."""
+
+    lambda_dp: float = 0.5  # [paper, Implementation Details]
+    lambda_ds: float = 0.03  # [paper, Implementation Details]
+    lambda_normal: float = 0.1  # [paper, Implementation Details]
+    # L_normal compares N/|N| with the prior where the rendered alpha exceeds this (a normal needs
+    # some opacity behind it) and averages over pixels and the 3 channels (torch l1_loss) [method §4.5].
+    normal_min_alpha: float = 0.5
+
+
+# ---- training building blocks: colour losses, Adam, densification, presets (issue 5) ------------
+# An iteration-valued setting (a start iteration, a window end, an interval, a decay length) is
+# declared with iteration_valued(...), a per-iteration rate with per_iteration_rate(...); scale_iterations
+# rescales every such setting of a nested config, so that a shorter run keeps every schedule.
+
+
+def iteration_valued(default: int):
+    """A setting counted in training iterations: scaled by the iteration ratio."""
+    return field(default=default, metadata={"scale": "iterations"})
+
+
+def per_iteration_rate(default: float):
+    """A factor applied once per iteration: r becomes r ** (old / new), so r ** n_total is kept."""
+    return field(default=default, metadata={"scale": "per_iteration_rate"})
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """L = L_rgb + 0.5 L_dp + 0.03 L_ds + 0.1 L_normal + 100 L_scale, and when each term starts
+    ([paper eq. 12], [method §2.7, §4.5]). The geometric weights live in ``geometry``."""
+
+    l1_weight: float = 0.8  # L_rgb = 0.8 L1 + 0.2 (1 - SSIM) (lambda_dssim 0.2) [method §2.7, §4.5]
+    dssim_weight: float = 0.2  # [method §2.7]
+    ssim_window: int = 11  # 11x11 Gaussian window (3DGS/PGSR ssim) [method §2.7]
+    ssim_sigma: float = 1.5  # [method §2.7]
+    ssim_c1: float = 0.01**2  # [method §2.7]
+    ssim_c2: float = 0.03**2  # [method §2.7]
+    # PGSR scale flattening: 100 * mean over visible Gaussians of the smallest activated scale, in
+    # the unit-sphere frame (scale_loss_weight); not in the DP-GS loss but kept [method §2.7, §4.5].
+    scale_weight: float = 100.0
+    geometry: GeometryLossConfig = field(default_factory=GeometryLossConfig)
+    # Ablation switches of the paper's Table 4 (opacity decay is DensifyConfig.opacity_decay).
+    use_normal_prior: bool = True
+    use_dp: bool = True
+    use_ds: bool = True
+    # Start iterations. The paper gives none; PGSR starts its multi-view terms at 7000 of 30000,
+    # i.e. ~2300 of 10000 [method §2.8, §4]. The normal prior needs no rendered geometry to be
+    # trusted, so it supervises from the start (our choice, [method §4.5]).
+    scale_from_iter: int = iteration_valued(0)
+    normal_from_iter: int = iteration_valued(0)
+    dp_from_iter: int = iteration_valued(2300)
+    ds_from_iter: int = iteration_valued(2300)
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Adam with per-attribute learning rates (PGSR arguments/__init__.py) [method §2.8]."""
+
+    # Position: log-linear from 1.6e-4 to 1.6e-6, both times the cameras' extent, over
+    # position_lr_max_steps (PGSR: no delay phase); 10000 for the 10K schedule [method §2.8].
+    position_lr_init: float = 1.6e-4
+    position_lr_final: float = 1.6e-6
+    position_lr_max_steps: int = iteration_valued(10_000)
+    feature_lr: float = 2.5e-3  # SH DC (f_dc) [method §2.8]
+    feature_rest_divisor: float = 20.0  # f_rest lr = feature_lr / 20 [method §2.8]
+    opacity_lr: float = 0.05  # on the opacity logit [method §2.8]
+    scaling_lr: float = 5e-3  # on the log scale [method §2.8]
+    rotation_lr: float = 1e-3  # on the quaternion [method §2.8]
+    beta1: float = 0.9  # torch Adam default used by 3DGS/PGSR
+    beta2: float = 0.999  # torch Adam default used by 3DGS/PGSR
+    eps: float = 1e-15  # PGSR [method §2.8]
+    sh_degree_interval: int = iteration_valued(1000)  # one more SH band every 1000 iterations [method §2.7]
+
+
+@dataclass(frozen=True)
+class DensifyConfig:
+    """Clone / split / AbsGS split / prune (PGSR) and opacity decay (Binocular3DGS) [method §2.8, §3, §4.7]."""
+
+    from_iter: int = iteration_valued(500)  # densify when from_iter < it < until_iter [method §2.8]
+    # With opacity decay Binocular3DGS densifies to the end of training [method §3, §4.7].
+    until_iter: int = iteration_valued(10_000)
+    interval: int = iteration_valued(100)  # every 100 iterations [method §2.8]
+    grad_threshold: float = 2e-4  # mean |dL/dmean2d| (NDC units) for clone/split [method §2.8]
+    abs_grad_threshold: float = 8e-4  # AbsGS split, densify_abs_grad_threshold (DTU) [method §2.8]
+    percent_dense: float = 0.001  # small/large boundary = 0.001 * extent on the max scale [method §2.8]
+    abs_split_min_radius_px: float = 20.0  # AbsGS split needs max_radius2d > 20 px [method §2.8]
+    max_abs_split_points: int = 50_000  # AbsGS split cap per step, enforced by quantile [method §2.8]
+    max_gaussians: int = 6_000_000  # total cap (PGSR max_all_points) [method §2.8]
+    split_children: int = 2  # N = 2 [method §2.8]
+    split_scale_divisor: float = 1.6  # child scale = s / (0.8 N) [method §2.8]
+    min_opacity: float = 0.005  # prune opacity < 0.005 (opacity_cull_threshold, DTU) [method §2.8, §3]
+    # Size pruning (max_radius2d > 20 px or max scale > 0.1 extent, after it 3000): PGSR prunes by
+    # size, Binocular3DGS with opacity decay does not (size_threshold None) [method §2.8, §3].
+    size_prune: bool = False
+    size_prune_from_iter: int = iteration_valued(3000)
+    max_screen_radius_px: float = 20.0
+    max_world_scale: float = 0.1  # times the extent
+    opacity_decay: bool = True  # ablation switch (paper Table 4, "O.D.") [paper §4]
+    # opacity *= 0.995 every iteration [method §3]. A rate, not a schedule: it is kept as published
+    # when a preset shortens the run (its half-life, 138 iterations, fits a 2000-iteration run).
+    opacity_decay_factor: float = 0.995
+    opacity_decay_from_iter: int = iteration_valued(500)  # every iteration with it > 500 [method §3]
+
+
+@dataclass(frozen=True)
+class PointInitConfig:
+    """A store from a point cloud (3DGS create_from_pcd, as PGSR) [method §2.8]."""
+
+    opacity: float = 0.1  # inverse_sigmoid(0.1) [method §2.8]
+    neighbours: int = 3  # scale = sqrt(mean squared distance to the 3 nearest points) [method §2.8]
+    min_squared_distance: float = 1e-7  # 3DGS clamp_min(distCUDA2, 1e-7) for duplicate points
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run. Defaults are the published 10K configuration (``PRESETS['paper']``)."""
+
+    iterations: int = iteration_valued(10_000)  # [paper, Implementation Details]
+    resolution: tuple = (800, 600)  # (width, height) at which views are trained: DTU at -r 2 [method §1.2]
+    seed: int = 22  # PGSR [method §2.7]
+    loss: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    densify: DensifyConfig = field(default_factory=DensifyConfig)
+    init: PointInitConfig = field(default_factory=PointInitConfig)
+    gaussians: GaussianConfig = field(default_factory=GaussianConfig)
+    raster: RasterConfig = field(default_factory=RasterConfig)
+    neighbours: NeighbourConfig = field(default_factory=NeighbourConfig)
+    confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
+    propagation: PropagationConfig = field(default_factory=PropagationConfig)
+    edges: EdgeConfig = field(default_factory=EdgeConfig)
+    # the mesh and its evaluation (classes defined further down this file)
+    tsdf: "TSDFConfig" = field(default_factory=lambda: TSDFConfig())
+    cull: "CullConfig" = field(default_factory=lambda: CullConfig())
+    dtu_eval: "DTUEvalConfig" = field(default_factory=lambda: DTUEvalConfig())
+    checkpoint_interval: int = iteration_valued(1000)  # iterations between checkpoints (our choice)
+    preview_interval: int = iteration_valued(0)  # >0: also write previews every so many iterations
+
+
+# Presets are override mappings for TrainConfig. A mapping that sets "iterations" first rescales
+# every iteration-valued setting to the new length (scale_iterations), then applies the rest.
+PRESETS = {
+    # DP-GS as published: 10K iterations at 800x600 on DTU [paper; method §1.2, §4.7].
+    "paper": {"iterations": 10_000, "resolution": (800, 600)},
+    # The same method for a 2-core CPU: 400x300, 2000 iterations, every schedule scaled by 1/5.
+    "quick": {"iterations": 2000, "resolution": (400, 300)},
+}
+
+
+def scale_iterations(cfg, new_iterations: int, old_iterations: int | None = None):
+    """``cfg`` (a nested config holding ``iterations`` unless ``old_iterations`` is given) with every
+    iteration-valued setting multiplied by new/old (rounded; intervals stay >= 1) and every
+    per-iteration rate r replaced by r ** (old/new)."""
+    old = cfg.iterations if old_iterations is None else old_iterations
+    if new_iterations <= 0 or old <= 0:
+        raise ValueError(f"iteration counts must be positive, got {old} -> {new_iterations}")
+    ratio = new_iterations / old
+    updates = {}
+    for f in fields(cfg):
+        value = getattr(cfg, f.name)
+        kind = f.metadata.get("scale")
+        if is_dataclass(value):
+            updates[f.name] = scale_iterations(value, new_iterations, old)
+        elif kind == "iterations":
+            scaled = int(round(value * ratio))
+            updates[f.name] = max(scaled, 1) if value > 0 else scaled
+        elif kind == "per_iteration_rate":
+            updates[f.name] = value ** (1.0 / ratio)
+    return replace(cfg, **updates)
+
+
+def _apply(cfg, changes: dict):
+    changes = dict(changes)
+    if "iterations" in changes:
+        cfg = scale_iterations(cfg, int(changes.pop("iterations")))
+    return override(cfg, changes)
+
+
+def resolve(preset: str = "paper", overrides: dict | None = None) -> TrainConfig:
+    """The TrainConfig of a preset, then ``overrides`` (a nested mapping; setting "iterations"
+    rescales the schedules again, explicit schedule values in the same mapping win)."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+    cfg = _apply(TrainConfig(), PRESETS[preset])
+    return _apply(cfg, overrides or {})
+
+
+# --------------------------------------------------------------------------------------------------
+# Synthetic DTU-format benchmark (scenes/synthetic)
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SyntheticRigConfig:
+    """The 49-view DTU-like camera cap and intrinsics, in world millimetres."""
+
+    reference_width: int = 1600  # DTU images are 1600x1200 [eval §1.2]
+    reference_height: int = 1200
+    fx: float = 2892.0  # approximate DTU intrinsics at 1600x1200 (MVSNet cam files) [eval §1.2]
+    fy: float = 2883.0
+    cx: float = 823.0  # the principal point is off-centre in DTU [eval §1.2]
+    cy: float = 619.0
+    rows: int = 7  # 49 views on a 7x7 grid [data §5]
+    columns: int = 7
+    elevation_deg: tuple = (20.0, 56.0)  # elevation of the first and the last row [data §5: 20-60 deg]
+    azimuth_step_deg: float = 8.0  # so that views 22, 25, 28 are ~24 deg apart [data §5: 20-25 deg]
+    azimuth_centre_deg: float = -90.0  # the cap looks at the object from -y
+    distance_mm: tuple = (500.0, 580.0)  # camera distance range from the scene centre [data §5: 500-700]
+    aim_jitter_mm: float = 4.0  # each camera aims at the centre plus this much noise (no perfect symmetry)
+    roll_jitter_deg: float = 1.0
+    near_mm: float = 100.0
+    far_mm: float = 1500.0
+
+
+@dataclass(frozen=True)
+class SyntheticRenderConfig:
+    """Image formation of the synthetic views (our choices, documented in README)."""
+
+    ambient: float = 0.25  # Lambertian shading: ambient + sum_k max(0, n . l_k) * intensity_k
+    light_directions: tuple = ((0.3, -0.5, 0.8), (-0.6, -0.2, 0.5))  # world directions towards the lights
+    light_intensities: tuple = (0.6, 0.3)
+    background: tuple = (0.06, 0.06, 0.07)  # empty pixels (DTU backgrounds are dark)
+    exposure_range: tuple = (0.9, 1.1)  # per-view gain drawn uniformly in this range ("exposure change")
+    image_noise_sigma: float = 0.004  # additive Gaussian sensor noise (image in [0, 1]) before 8-bit rounding
+    texture_octaves: int = 4  # solid value noise octaves (SIFT-friendly detail from 1/f down to 1/(8 f))
+
+
+@dataclass(frozen=True)
+class SyntheticGroundTruthConfig:
+    """Evaluation ground truth in the DTU SampleSet format."""
+
+    point_spacing_mm: float = 0.2  # stl points: 0.2 mm spacing (DTUeval density) [eval §1.1]
+    visibility_tolerance_px: float = 3.0  # a GT point is seen when |z - D| < this many pixel footprints
+    obsmask_res_mm: float = 2.0  # ObsMask voxel size [data §5]
+    obsmask_margin_mm: float = 10.0  # voxels within 10 mm of a seen surface along a view ray ("_10") [eval §1.1]
+    plane_offset_mm: float = 1.0  # P = (0, 0, 1, -1): completeness uses GT points 1 mm above the table [eval §1.1]
+    init_points: int = 100_000  # points_gt.ply: a stand-in for a dense learned initialisation
+    init_noise_mm: float = 0.5  # isotropic Gaussian noise on points_gt.ply
+    init_outlier_fraction: float = 0.01  # extra points uniform in the bounding sphere
+    scan_base: int = 201  # synthetic scans are numbered 201, 202, ... (no clash with DTU's 1-128)
+    small_overlap: tuple = (22, 25, 28)  # DTU small-overlap triple [eval §1.3]
+    large_overlap: tuple = (23, 24, 33)  # DTU large-overlap triple [eval §1.3]
+
+
+@dataclass(frozen=True)
+class NormalDegradeLevel:
+    """One strength of the monocular-normal stand-in [data §3: noise 5-15 deg, bias 3-10 deg, ...].
+
+    Pixel sizes are given at 800 px image width and scale with the image.
+    """
+
+    noise_deg: float  # per-pixel angular noise (std of the tangent perturbation)
+    noise_correlation_px: float  # Gaussian blur of the noise field (networks' errors are correlated)
+    edge_blur_px: float  # Gaussian blur of the normals, applied within edge_band_px of depth edges
+    edge_band_px: float
+    bias_deg: float  # per-view low-frequency rotation (a global part plus a smooth 3x3-grid part)
+    wrong_patches: int  # number of elliptical patches replaced by a wrong, smooth normal
+    patch_radius_px: float
+
+
+NORMAL_DEGRADE_LEVELS = {
+    # A loose analogy to the paper's priors (Table 6): Metric3Dv2 best, Omnidata worst.
+    "fine": NormalDegradeLevel(3.0, 1.5, 2.0, 3.0, 2.0, 0, 20.0),  # Metric3Dv2-like, the default [paper]
+    "medium": NormalDegradeLevel(7.0, 2.0, 4.0, 6.0, 5.0, 2, 25.0),  # StableNormal-like
+    "coarse": NormalDegradeLevel(14.0, 3.0, 8.0, 10.0, 10.0, 5, 35.0),  # Omnidata-like
+}
+DEFAULT_NORMAL_LEVEL = "fine"  # DP-GS uses Metric3Dv2 [paper §4]
+
+
+@dataclass(frozen=True)
+class SyntheticTntConfig:
+    """The 360-degree Tanks-and-Temples-style scene (metres, like TNT)."""
+
+    rings: tuple = ((0.9, 2.4, 32), (1.8, 2.2, 28))  # (camera height m, horizontal radius m, count) per ring
+    aim_height_m: float = 0.7
+    focal_per_width: float = 0.7  # fx = 0.7 W (about 71 deg horizontal field of view)
+    near_m: float = 0.3
+    far_m: float = 12.0
+    tau_m: float = 0.01  # F-score threshold for this scene (as Barn / Meetingroom) [eval §1.5]
+    point_spacing_m: float = 0.0025  # GT points at tau/4 (the evaluator thins at tau/2) [eval §1.5]
+    colmap_scale: float = 0.6  # the COLMAP frame differs from the GT frame by this similarity
+    colmap_points: int = 3000  # GT-sampled points3D with tracks in the COLMAP model
+
+
+# ---------------------------------------------------------------------------------------------
+# Mesh extraction (TSDF fusion, marching cubes, cleaning) and the DTU / Tanks and Temples
+# evaluations [eval §1, §4]. Lengths of TSDFConfig are in the units of the depth maps (the
+# unit-sphere frame during training); DTU lengths are millimetres, TNT lengths metres.
+
+
+@dataclass(frozen=True)
+class TSDFConfig:
+    """Block-sparse TSDF fusion with Open3D's per-voxel rule and its mesh clean-up [eval §4.1].
+
+    Defaults are PGSR's DTU settings; ``TSDF_PRESETS`` names the 2DGS ones."""
+
+    voxel_size: float = 0.002  # PGSR render.py --voxel_size 0.002 (DTU, unit sphere) [eval §4.1]
+    sdf_trunc: float = 0.008  # PGSR sdf_trunc = 4 * voxel_size [eval §4.1]
+    depth_trunc: float = 5.0  # PGSR --max_depth 5.0; depths beyond are dropped [eval §4.1]
+    brick_size: int = 8  # voxels per brick edge (Open3D's Scalable volume uses 16^3 blocks) [eval §4.2]
+    chunk_bricks: int = 8  # bricks per marching-cubes chunk edge (64^3 cells per skimage call)
+    max_voxels: int = 200_000_000  # refuse to allocate more voxels than this (memory bound)
+    level_margin: float = 1e-3  # |tsdf| below this is pushed off the iso-level so vertices sit strictly
+    #                             inside grid edges (exact vertex sharing between chunks)
+    keep_components: int = 1  # keep the k largest edge-connected components (2DGS/PGSR num_cluster 1); 0 = all
+    min_component_faces: int = 50  # floor of post_process_mesh's cluster filter (2DGS/PGSR) [eval §4.1]
+
+
+TSDF_PRESETS = {
+    "pgsr_dtu": {},  # voxel 0.002, sdf_trunc 4 voxels, max_depth 5.0 [eval §1.4, §4.1]
+    "2dgs_dtu": {"voxel_size": 0.004, "sdf_trunc": 0.016, "depth_trunc": 3.0},  # 2DGS scripts/dtu_eval.py [eval §1.4]
+    "2dgs_tnt": {"voxel_size": 0.004, "sdf_trunc": 0.016, "depth_trunc": 3.0},  # Barn, Caterpillar, Ignatius, Truck [eval §1.5]
+    "2dgs_tnt_large": {"voxel_size": 0.006, "sdf_trunc": 0.024, "depth_trunc": 4.5},  # large TNT scenes [eval §1.5]
+}
+
+
+def tsdf_preset(name: str, overrides: dict | None = None) -> TSDFConfig:
+    """The TSDFConfig of a named preset ("pgsr_dtu", "2dgs_dtu", ...), then ``overrides``."""
+    if name not in TSDF_PRESETS:
+        raise ValueError(f"unknown TSDF preset {name!r} (known: {', '.join(TSDF_PRESETS)})")
+    return override(override(TSDFConfig(), TSDF_PRESETS[name]), overrides or {})
+
+
+@dataclass(frozen=True)
+class DTUEvalConfig:
+    """The official DTU Chamfer procedure (jzhangbs/DTUeval-python eval.py defaults) [eval §1.1]."""
+
+    downsample_density: float = 0.2  # mm: mesh sampling spacing and thinning radius [eval §1.1]
+    patch_size: float = 60.0  # mm margin around the ObsMask BB (upper side doubled, reference quirk) [eval §1.1]
+    max_dist: float = 20.0  # mm: distances >= this are dropped from the means [eval §1.1]
+    visualize_threshold: float = 10.0  # mm: colour scale of the error point clouds [eval §1.1]
+    mask_margin: int = 10  # the "_10" of ObsMask{scan}_10.mat (MATLAB Margin=10) [eval §1.1]
+    seed: int = 0  # the reference shuffles unseeded (runs differ by ~1e-5 mm); we seed for reproducibility
+    workers: int = -1  # cKDTree query threads
+
+
+@dataclass(frozen=True)
+class CullConfig:
+    """Mesh culling protocols applied before the DTU evaluation [eval §1.3]."""
+
+    fatesgs_disk_radius: int = 24  # skimage binary_dilation(mask, disk(24)) (2DGS/FatesGS) [eval §1.3]
+    sparserecon_kernel: int = 11  # cv2.dilate with an 11x11 elliptical kernel (SparseRecon) [eval §1.3]
+    sparserecon_min_views: int = 2  # vertex inside the dilated mask in >= 2 of the 3 views [eval §1.3]
+    sparserecon_min_faces: int = 500  # components of <= 500 faces are removed (min_len=500, then > 500) [eval §1.3]
+    sparserecon_largest_first_scans: tuple = (24, 34, 38, 40, 82, 106, 110, 114, 118)  # [eval §1.3]
+    default_protocol: str = "fatesgs"  # used wherever a number is produced without a choice (issue 6)
+
+
+@dataclass(frozen=True)
+class TNTConfig:
+    """The Tanks and Temples toolbox (F-score at tau, alignment) [eval §1.5]. Lengths in metres."""
+
+    tau: tuple = (("Barn", 0.01), ("Caterpillar", 0.005), ("Church", 0.025), ("Courthouse", 0.025),
+                  ("Ignatius", 0.003), ("Meetingroom", 0.01), ("Truck", 0.005))  # per-scene tau [eval §1.5]
+    ransac_inlier_distance: float = 0.2  # trajectory RANSAC, point-to-point with scaling [eval §1.5]
+    ransac_sample_size: int = 6  # [eval §1.5]
+    ransac_iterations: int = 100_000  # [eval §1.5]
+    icp_stages: tuple = ((1.0, 80.0, 20), (0.5, 20.0, 20), (0.0, 2.0, 20))  # (voxel/tau, max_corr/tau, iters);
+    #   voxel 0 = uniform down-sampling to <= icp_max_points [eval §1.5]
+    icp_max_points: int = 4_000_000  # [eval §1.5]
+    plot_stretch: float = 5.0  # histogram range = plot_stretch * tau [eval §1.5]
+    seed: int = 0
+
+    def tau_of(self, scene: str) -> float:
+        table = dict(self.tau)
+        if scene not in table:
+            raise ValueError(f"no Tanks and Temples tau for scene {scene!r} (known: {', '.join(table)})")
+        return table[scene]

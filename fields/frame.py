@@ -13,7 +13,30 @@ import taichi as ti
 from dpgs_ti import arch
 
 
-class FrameBuffers:
+class FieldGroup:
+    """Fields of one shape allocated together in one SNode tree, so that a group can be freed
+    with ``destroy()`` when it is replaced by a larger one (Taichi allows at most 512 trees)."""
+
+    def _allocate(self, *groups: tuple):
+        """groups: (shape, specs) pairs; specs: name -> (n components or None for a scalar, dtype,
+        needs_grad)."""
+        builder = ti.FieldsBuilder()
+        for shape, specs in groups:
+            axes = (ti.i, ti.ij, ti.ijk)[len(shape) - 1]
+            for name, (n, dtype, needs_grad) in specs.items():
+                f = ti.field(dtype, needs_grad=needs_grad) if n is None else \
+                    ti.Vector.field(n, dtype, needs_grad=needs_grad)
+                builder.dense(axes, shape).place(f)
+                if needs_grad:
+                    builder.dense(axes, shape).place(f.grad)
+                setattr(self, name, f)
+        self._tree = builder.finalize()
+
+    def destroy(self):
+        self._tree.destroy()
+
+
+class FrameBuffers(FieldGroup):
     """Render outputs of ``slots`` views, fields of shape (slots, height, width).
 
     color  (3)  RGB including the background term T_final * bg
@@ -32,14 +55,10 @@ class FrameBuffers:
     def __init__(self, height: int, width: int, slots: int = 2):
         real = arch.settings().real
         self.height, self.width, self.slots = int(height), int(width), int(slots)
-        shape = (self.slots, self.height, self.width)
-        self.color = ti.Vector.field(3, real, shape=shape, needs_grad=True)
-        self.alpha = ti.field(real, shape=shape, needs_grad=True)
-        self.normal = ti.Vector.field(3, real, shape=shape, needs_grad=True)
-        self.dist = ti.field(real, shape=shape, needs_grad=True)
-        self.depth = ti.field(real, shape=shape, needs_grad=True)
-        self.final_T = ti.field(real, shape=shape)
-        self.n_walked = ti.field(ti.i32, shape=shape)
+        self._allocate(((self.slots, self.height, self.width), {
+            "color": (3, real, True), "alpha": (None, real, True), "normal": (3, real, True),
+            "dist": (None, real, True), "depth": (None, real, True), "final_T": (None, real, False),
+            "n_walked": (None, ti.i32, False)}))
         self.sizes = [(0, 0)] * self.slots  # (height, width) of the camera last rendered per slot
 
     def fits(self, height: int, width: int) -> bool:
@@ -53,7 +72,7 @@ class FrameBuffers:
         return {k: getattr(self, k).to_numpy()[slot, :h, :w] for k in names}
 
 
-class ProjectedBuffers:
+class ProjectedBuffers(FieldGroup):
     """Per-Gaussian projections for each slot, fields of shape (slots, capacity).
 
     mean2d (2) pixels; conic (3) inverse 2-D covariance (a, b, c) with power = -(a dx^2 + c dy^2)/2
@@ -66,27 +85,20 @@ class ProjectedBuffers:
     def __init__(self, capacity: int, slots: int = 2):
         real = arch.settings().real
         self.capacity, self.slots = int(capacity), int(slots)
-        shape = (self.slots, self.capacity)
-        self.mean2d = ti.Vector.field(2, real, shape=shape, needs_grad=True)
-        self.conic = ti.Vector.field(3, real, shape=shape, needs_grad=True)
-        self.opacity = ti.field(real, shape=shape, needs_grad=True)
-        self.color = ti.Vector.field(3, real, shape=shape, needs_grad=True)
-        self.normal = ti.Vector.field(3, real, shape=shape, needs_grad=True)
-        self.dist = ti.field(real, shape=shape, needs_grad=True)
-        self.depth = ti.field(real, shape=shape)
-        self.absgrad2d = ti.Vector.field(2, real, shape=shape)
-        self.radius = ti.field(ti.i32, shape=shape)
-        self.rect = ti.Vector.field(4, ti.i32, shape=shape)  # tile x0, y0, x1, y1 (inclusive)
-        self.order = ti.field(ti.i32, shape=shape)  # Gaussian ids sorted front to back (binning)
+        self._allocate(((self.slots, self.capacity), {
+            "mean2d": (2, real, True), "conic": (3, real, True), "opacity": (None, real, True),
+            "color": (3, real, True), "normal": (3, real, True), "dist": (None, real, True),
+            "depth": (None, real, False), "absgrad2d": (2, real, False), "radius": (None, ti.i32, False),
+            "rect": (4, ti.i32, False),  # tile x0, y0, x1, y1 (inclusive)
+            "order": (None, ti.i32, False)}))  # Gaussian ids sorted front to back (binning)
 
 
-class TileLists:
+class TileLists(FieldGroup):
     """Per-slot depth-sorted tile lists: for tile k of slot s, the Gaussian ids
     ``ids[s, ranges[s, k][0] : ranges[s, k][1]]`` in front-to-back order."""
 
     def __init__(self, n_tiles: int, capacity: int, slots: int = 2):
         self.n_tiles, self.capacity, self.slots = int(n_tiles), int(capacity), int(slots)
-        self.ids = ti.field(ti.i32, shape=(self.slots, self.capacity))
-        self.ranges = ti.Vector.field(2, ti.i32, shape=(self.slots, self.n_tiles))
-        self.cursor = ti.field(ti.i32, shape=(self.slots, self.n_tiles))
+        self._allocate(((self.slots, self.capacity), {"ids": (None, ti.i32, False)}),
+                       ((self.slots, self.n_tiles), {"ranges": (2, ti.i32, False), "cursor": (None, ti.i32, False)}))
         self.counts = np.zeros(self.slots, dtype=np.int64)  # live entries per slot

@@ -110,6 +110,20 @@ class GaussianStore:
             f.from_numpy(full)
         self.count = count
 
+    def restore(self, arrays: dict, count: int):
+        """Replace all state by ``arrays`` as ``snapshot()`` returns them (at least ``count`` rows
+        each), growing the capacity when needed."""
+        shapes = self._shapes()
+        for key, _ in self._all_fields():
+            if key not in arrays:
+                raise ValueError(f"state has no entry {key}")
+            expected = () if key[0] == "stat" else shapes[key[1]]
+            if np.shape(arrays[key])[1:] != expected or len(arrays[key]) < count:
+                raise ValueError(f"{key}: shape {np.shape(arrays[key])}, expected ({count}, ...) + {expected}")
+        if count > self.capacity:
+            self._grow_to(count)
+        self._restore(arrays, count)
+
     def set_params(self, mean, quat, log_scale, opacity, sh):
         """Replace the whole store with new Gaussians; gradients, moments and statistics are zeroed.
 

@@ -1,6 +1,6 @@
 """Rasterizer benchmark: forward and backward timings, pair counts, GFLOP/s and fraction of peak.
 
-    python tools/bench_render.py [--json] [--runs 7] [--arch cpu] [--configs a,b]
+    python tools/bench_render.py [--json] [--runs 7] [--arch cpu] [--configs a,b] [--variants rows,pixels]
 
 (a) 512x512, 20 000 random Gaussians (sigma 1-8 px, opacity 0.05-0.95), colour only;
 (b) 800x600, 100 000 flat Gaussians on a sphere seen by a DTU-like camera, all channels.
@@ -8,6 +8,9 @@ Pairs visited/blended come from the float64 numpy reference (tests/reference_ren
 scene, never from the timed kernels. FLOPs per the model of renderer.md §5:
 forward 11 V + (24 + 2 e) B, backward 11 V + (75 + 7 e) B with e extra channels per pair.
 fraction_of_peak divides the achieved rate by a float32 numpy matrix multiply timed in this run.
+--variants times several blend variants (RasterConfig.blend_variant) on the same scene, their runs
+interleaved so that machine load drifts hit them alike. project_ms and bin_ms split the forward's
+first two stages (the rest is the blend).
 """
 
 import argparse
@@ -35,12 +38,11 @@ def matmul_peak_gflops(size: int = 2048, runs: int = 5) -> float:
     return 2 * size**3 / statistics.median(times) / 1e9
 
 
-def bench_config(name, params, cam, geometry, runs, ti, Renderer, GaussianStore, render_ref):
+def bench_config(name, params, cam, geometry, runs, variants, ti, Renderer, RasterConfig, GaussianStore, render_ref):
+    """One result dict per blend variant; the variants' timed runs alternate."""
     sh_degree = int(round(np.sqrt(params["sh"].shape[1]))) - 1
     store = GaussianStore(len(params["mean"]), sh_degree=sh_degree)
     store.set_params(**params)
-    renderer = Renderer(cam.height, cam.width)
-    frames = renderer.frames
     rng = np.random.default_rng(1)
     cot_color = ti.Vector.field(3, float, shape=(cam.height, cam.width))
     cot_scalar = ti.field(float, shape=(cam.height, cam.width))
@@ -56,59 +58,101 @@ def bench_config(name, params, cam, geometry, runs, ti, Renderer, GaussianStore,
                 v += cot_scalar[y, x] * (depth[0, y, x] + normal[0, y, x].sum())
             loss[None] += v
 
-    def forward():
-        renderer.render(store, cam, 0, geometry=geometry)
-        ti.sync()
-
-    def backward_time():
-        tape = ti.ad.Tape(loss)
-        tape.eval_on_exit = False
-        with tape:
-            renderer.render(store, cam, 0, geometry=geometry)
-            weighted_sum(frames.color, frames.alpha, frames.depth, frames.normal)
-        ti.sync()
-        t0 = time.perf_counter()
-        tape.grad()
-        ti.sync()
-        return time.perf_counter() - t0
-
-    t0 = time.perf_counter()
-    forward()
-    first_forward = time.perf_counter() - t0
-    first_backward = backward_time()
-    fwd, bwd = [], []
+    timers = [VariantTimer(Renderer(cam.height, cam.width, cfg=RasterConfig(blend_variant=v)), store, cam, geometry,
+                           ti, loss, weighted_sum) for v in variants]
+    for t in timers:
+        t.warm_up()
     for _ in range(runs):
-        t0 = time.perf_counter()
-        forward()
-        fwd.append(time.perf_counter() - t0)
-        bwd.append(backward_time())
-    forward_s, backward_s = statistics.median(fwd), statistics.median(bwd)
-    counts = renderer.last_counts[0]
-    ref = render_ref(params, cam, renderer.cfg, count_pairs=True)
+        for t in timers:
+            t.run()
+    ref = render_ref(params, cam, timers[0].renderer.cfg, count_pairs=True)
     V, B = ref["pairs_visited"], ref["pairs_blended"]
     extra = 4 if geometry else 0
     flop_fwd = 11 * V + (24 + 2 * extra) * B
     flop_bwd = 11 * V + (75 + 7 * extra) * B
-    return dict(
-        name=name,
-        width=cam.width,
-        height=cam.height,
-        gaussians=len(params["mean"]),
-        channels="all" if geometry else "color",
-        forward_ms=1e3 * forward_s,
-        backward_ms=1e3 * backward_s,
-        total_ms=1e3 * (forward_s + backward_s),
-        forward_runs_ms=[1e3 * t for t in fwd],
-        backward_runs_ms=[1e3 * t for t in bwd],
-        compile_s=max(0.0, first_forward - forward_s) + max(0.0, first_backward - backward_s),
-        intersections=counts["intersections"],
-        intersections_reference=ref["intersections"],
-        pairs_visited=V,
-        pairs_blended=B,
-        gflops=(flop_fwd + flop_bwd) / (forward_s + backward_s) / 1e9,
-        gflops_forward=flop_fwd / forward_s / 1e9,
-        gflops_backward=flop_bwd / backward_s / 1e9,
-    )
+    results = []
+    for variant, t in zip(variants, timers):
+        forward_s, backward_s = statistics.median(t.fwd), statistics.median(t.bwd)
+        results.append(dict(
+            name=name,
+            blend_variant=t.renderer.blend_variant,
+            width=cam.width,
+            height=cam.height,
+            gaussians=len(params["mean"]),
+            channels="all" if geometry else "color",
+            forward_ms=1e3 * forward_s,
+            backward_ms=1e3 * backward_s,
+            total_ms=1e3 * (forward_s + backward_s),
+            project_ms=1e3 * statistics.median(t.project),
+            bin_ms=1e3 * statistics.median(t.bin),
+            forward_runs_ms=[1e3 * x for x in t.fwd],
+            backward_runs_ms=[1e3 * x for x in t.bwd],
+            compile_s=max(0.0, t.first_forward - forward_s) + max(0.0, t.first_backward - backward_s),
+            intersections=t.renderer.last_counts[0]["intersections"],
+            intersections_reference=ref["intersections"],
+            pairs_visited=V,
+            pairs_blended=B,
+            gflops=(flop_fwd + flop_bwd) / (forward_s + backward_s) / 1e9,
+            gflops_forward=flop_fwd / forward_s / 1e9,
+            gflops_backward=flop_bwd / backward_s / 1e9,
+        ))
+    return results
+
+
+class VariantTimer:
+    """Forward, backward and stage timings of one renderer on one scene."""
+
+    def __init__(self, renderer, store, cam, geometry, ti, loss, weighted_sum):
+        self.renderer, self.ti = renderer, ti
+        self.fwd, self.bwd, self.project, self.bin = [], [], [], []
+        self._weighted_sum = weighted_sum
+        self._args = (store, cam, geometry, loss)
+
+    def forward(self):
+        store, cam, geometry, _ = self._args
+        self.renderer.render(store, cam, 0, geometry=geometry)
+        self.ti.sync()
+
+    def backward_time(self):
+        store, cam, geometry, loss = self._args
+        f = self.renderer.frames
+        tape = self.ti.ad.Tape(loss)
+        tape.eval_on_exit = False
+        with tape:
+            self.renderer.render(store, cam, 0, geometry=geometry)
+            self._weighted_sum(f.color, f.alpha, f.depth, f.normal)
+        self.ti.sync()
+        t0 = time.perf_counter()
+        tape.grad()
+        self.ti.sync()
+        return time.perf_counter() - t0
+
+    def stage_times(self):
+        """(project, bin) seconds of one forward's first two stages."""
+        store, cam, _, _ = self._args
+        r = self.renderer
+        t0 = time.perf_counter()
+        r._project(store, cam, 0, store.sh_degree)
+        self.ti.sync()
+        t1 = time.perf_counter()
+        r._bin(store.count, 0, cam.width, cam.height)
+        self.ti.sync()
+        return t1 - t0, time.perf_counter() - t1
+
+    def warm_up(self):
+        t0 = time.perf_counter()
+        self.forward()
+        self.first_forward = time.perf_counter() - t0
+        self.first_backward = self.backward_time()
+
+    def run(self):
+        t0 = time.perf_counter()
+        self.forward()
+        self.fwd.append(time.perf_counter() - t0)
+        self.bwd.append(self.backward_time())
+        project, bin_ = self.stage_times()
+        self.project.append(project)
+        self.bin.append(bin_)
 
 
 def main():
@@ -117,6 +161,8 @@ def main():
     parser.add_argument("--runs", type=int, default=7, help="timed runs per phase after warm-up (median)")
     parser.add_argument("--arch", default=None, help="auto|cpu|cuda|vulkan (default: DPGS_ARCH or auto)")
     parser.add_argument("--configs", default="a,b", help="comma-separated subset of a,b")
+    parser.add_argument("--variants", default="auto",
+                        help="comma-separated blend variants to compare: auto, rows, pixels (default auto)")
     args = parser.parse_args()
     if args.runs < 1:
         parser.error("--runs must be at least 1")
@@ -127,6 +173,7 @@ def main():
     import taichi as ti
 
     from dpgs_ti.bench_scenes import random_screen_scene, surface_scene
+    from dpgs_ti.config import RasterConfig
     from dpgs_ti.render import Renderer
     from fields.gaussians import GaussianStore
     from tests.reference_render import render_ref
@@ -141,7 +188,8 @@ def main():
         if key not in makers:
             parser.error(f"unknown config {key!r}; choose from {', '.join(makers)}")
         name, params, cam, geometry = makers[key]()
-        results.append(bench_config(name, params, cam, geometry, args.runs, ti, Renderer, GaussianStore, render_ref))
+        results += bench_config(name, params, cam, geometry, args.runs, args.variants.split(","), ti, Renderer,
+                                RasterConfig, GaussianStore, render_ref)
     peak = statistics.median([peak_before, matmul_peak_gflops()])
     for r in results:
         r["fraction_of_peak"] = r["gflops"] / peak
@@ -150,11 +198,11 @@ def main():
         print(json.dumps(report))
         return
     print(f"arch {settings.arch}, float32 matmul peak {peak:.1f} GFLOP/s, median of {args.runs} runs")
-    head = f"{'config':<22}{'fwd ms':>9}{'bwd ms':>9}{'total':>9}{'compile s':>10}{'isects':>10}" \
+    head = f"{'config':<22}{'blend':>7}{'fwd ms':>9}{'bwd ms':>9}{'total':>9}{'compile s':>10}{'isects':>10}" \
            f"{'visited':>12}{'blended':>12}{'GFLOP/s':>9}{'of peak':>9}"
     print(head)
     for r in results:
-        print(f"{r['name']:<22}{r['forward_ms']:>9.1f}{r['backward_ms']:>9.1f}{r['total_ms']:>9.1f}"
+        print(f"{r['name']:<22}{r['blend_variant']:>7}{r['forward_ms']:>9.1f}{r['backward_ms']:>9.1f}{r['total_ms']:>9.1f}"
               f"{r['compile_s']:>10.2f}{r['intersections']:>10d}{r['pairs_visited']:>12d}{r['pairs_blended']:>12d}"
               f"{r['gflops']:>9.2f}{100 * r['fraction_of_peak']:>8.2f}%")
 

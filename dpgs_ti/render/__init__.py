@@ -22,6 +22,7 @@ from dpgs_ti.config import RasterConfig
 from dpgs_ti.render.binning import (clear_tile_counts, count_per_tile, depth_order, read_depths,
                                     scan_tile_counts, scatter_in_depth_order, write_order)
 from dpgs_ti.render.blend import blend_kernels, clear_absgrad, unbiased_depth
+from dpgs_ti.render.blend_rows import GRAD_SIZE, RECORD_SIZE, row_blend_kernels
 from dpgs_ti.render.project import projection_kernel
 from fields.frame import FrameBuffers, ProjectedBuffers, TileLists
 from fields.gaussians import GaussianStore
@@ -32,28 +33,68 @@ class Renderer:
 
     def __init__(self, height: int, width: int, slots: int = 2, cfg: RasterConfig = RasterConfig(),
                  capacity: int = 1024):
-        arch.settings()
+        settings = arch.settings()
+        if cfg.blend_variant not in ("auto", "rows", "pixels"):
+            raise ValueError(f"RasterConfig.blend_variant is {cfg.blend_variant!r}; expected auto, rows or pixels")
         self.cfg = cfg
+        self.blend_variant = cfg.blend_variant
+        if self.blend_variant == "auto":
+            self.blend_variant = "rows" if settings.arch == "cpu" else "pixels"
         self.frames = FrameBuffers(height, width, slots)
         self.proj = ProjectedBuffers(capacity, slots)
+        self._records_tree = None
+        self._allocate_records(capacity, slots)
         t = cfg.tile_size
         self.max_tiles = ((width + t - 1) // t) * ((height + t - 1) // t)
         self.tiles = TileLists(self.max_tiles, max(4 * capacity, 1 << 16), slots)
+        self._isect_sums = None  # rows backward: per-intersection gradient sums, grown on demand
         self.last_counts = [dict() for _ in range(slots)]  # intersections / visible per slot
 
         @ti.ad.grad_replaced
-        def blend(slot, geometry, width, height, background):
-            forward, _ = blend_kernels(self.cfg, geometry)
-            forward(slot, width, height, background, *self._blend_args())
+        def blend(slot, geometry, width, height, background, n_gaussians):
+            if self.blend_variant == "rows":
+                pack, forward, _, _ = row_blend_kernels(self.cfg, geometry)
+                p = self.proj
+                pack(n_gaussians, slot, p.mean2d, p.conic, p.opacity, p.color, p.normal, p.dist, self._records)
+                forward(slot, width, height, background, self.tiles.ids, self.tiles.ranges, self._records,
+                        *self._frame_args())
+            else:
+                forward, _ = blend_kernels(self.cfg, geometry)
+                forward(slot, width, height, background, *self._blend_args())
 
         @ti.ad.grad_for(blend)
-        def blend_grad(slot, geometry, width, height, background):
-            _, backward = blend_kernels(self.cfg, geometry)
+        def blend_grad(slot, geometry, width, height, background, n_gaussians):
             p = self.proj
-            backward(slot, width, height, background, self.tiles.ids, self.tiles.ranges, p.mean2d, p.conic,
-                     p.opacity, p.color, p.normal, p.dist, p.absgrad2d, *self._frame_args())
+            if self.blend_variant == "rows":
+                _, _, backward, scatter = row_blend_kernels(self.cfg, geometry)
+                n_isect = self.last_counts[slot]["intersections"]
+                sums = self._isect_sum_buffer(n_isect)
+                backward(slot, width, height, self.tiles.ids, self.tiles.ranges, self._records,
+                         *self._frame_args(), sums)
+                scatter(n_isect, slot, self.tiles.ids, sums, p.mean2d, p.conic, p.opacity, p.color, p.normal,
+                        p.dist, p.absgrad2d)
+            else:
+                _, backward = blend_kernels(self.cfg, geometry)
+                backward(slot, width, height, background, self.tiles.ids, self.tiles.ranges, p.mean2d, p.conic,
+                         p.opacity, p.color, p.normal, p.dist, p.absgrad2d, *self._frame_args())
 
         self._blend = blend
+
+    def _allocate_records(self, capacity: int, slots: int):
+        """Packed per-Gaussian inputs of the rows blend (blend_rows.pack_records), (slots, capacity),
+        in a tree of their own that growth frees."""
+        if self._records_tree is not None:
+            self._records_tree.destroy()
+        builder = ti.FieldsBuilder()
+        self._records = ti.Vector.field(RECORD_SIZE, arch.settings().real)
+        builder.dense(ti.ij, (slots, capacity)).place(self._records)
+        self._records_tree = builder.finalize()
+
+    def _isect_sum_buffer(self, n_isect: int):
+        if self._isect_sums is None or self._isect_sums.shape[0] < n_isect:
+            size = max(n_isect, 1 << 16) if self._isect_sums is None else max(n_isect, 2 * self._isect_sums.shape[0])
+            self._isect_sums = ti.Vector.ndarray(GRAD_SIZE, arch.settings().real, shape=(size,))
+        return self._isect_sums
 
     def _frame_args(self):
         f = self.frames
@@ -70,7 +111,9 @@ class Renderer:
             cap = self.proj.capacity
             while cap < n:
                 cap *= 2
+            self.proj.destroy()
             self.proj = ProjectedBuffers(cap, self.frames.slots)
+            self._allocate_records(cap, self.frames.slots)
 
     def _ensure_list_capacity(self, k: int):
         if k > self.tiles.capacity:
@@ -85,6 +128,7 @@ class Renderer:
             self.tiles.ids.from_numpy(ids)
             self.tiles.ranges.from_numpy(old.ranges.to_numpy())
             self.tiles.cursor.from_numpy(old.cursor.to_numpy())
+            old.destroy()
 
     # -- stages ---------------------------------------------------------------------------------
     def _project(self, store: GaussianStore, camera: Camera, slot: int, sh_degree: int):
@@ -135,7 +179,7 @@ class Renderer:
         self._project(store, camera, slot, degree)
         self._bin(store.count, slot, camera.width, camera.height)
         self.frames.sizes[slot] = (camera.height, camera.width)
-        self._blend(slot, geometry, camera.width, camera.height, ti.math.vec3(*background))
+        self._blend(slot, geometry, camera.width, camera.height, ti.math.vec3(*background), store.count)
         if geometry:
             unbiased_depth(slot, camera.width, camera.height,
                            ti.math.vec4(camera.fx, camera.fy, camera.cx, camera.cy), self.cfg.depth_eps,

@@ -1,0 +1,301 @@
+"""Colour losses and the scale-flattening term, differentiated inside ``ti.ad.Tape``.
+
+Every ``add_*`` adds its weighted term to a caller-owned 0-D loss field (``needs_grad=True``) and is
+meant to run inside the training step's ``ti.ad.Tape(loss)``, whose backward then writes
+
+* L_rgb = 0.8 L1 + 0.2 (1 - SSIM) into ``FrameBuffers.color.grad`` of slot 0 (the view rendered
+  with gradients), whence the renderer's backward takes it;
+* the scale-flattening term into ``GaussianStore.log_scale.grad``.
+
+SSIM is 3DGS's: an 11x11 Gaussian window (sigma 1.5) applied with zero padding, C1 = 0.01^2,
+C2 = 0.03^2, averaged over pixels and channels. The window is separable and applied as a row pass
+and a column pass. The L1 term, the SSIM average and the scale term are differentiated by Taichi's
+autodiff; the SSIM map itself has a hand-written backward (``ti.ad.grad_replaced``): Taichi's
+adjoint of a blur scatters every tap with an atomic add and ran 20x slower than the forward,
+while the adjoint of a correlation with a symmetric window is the same correlation, a gather:
+
+    dL/dx = G * (g dS/dmu_x) + 2 x G * (g dS/dSxx) + y G * (g dS/dSxy),   g = dL/dS per pixel,
+
+with mu_x = G * x, Sxx = G * x^2, Sxy = G * xy (* = correlation, zero padding). The Tape clears
+all gradients when it starts, so every ``.grad`` starts at zero.
+"""
+
+import math
+
+import numpy as np
+import taichi as ti
+
+from dpgs_ti import arch
+from dpgs_ti.config import LossConfig
+
+
+def gaussian_window(size: int, sigma: float) -> np.ndarray:
+    """The normalised 1-D Gaussian taps (size,) centred on size // 2 (3DGS ``gaussian``)."""
+    x = np.arange(size, dtype=np.float64) - size // 2
+    w = np.exp(-(x**2) / (2.0 * sigma**2))
+    return w / w.sum()
+
+
+@ti.func
+def _zero3():
+    return ti.Vector([0.0, 0.0, 0.0])
+
+
+@ti.kernel
+def _blur_rows(
+    color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32, taps: ti.template(),
+    bx: ti.template(), by: ti.template(), bxx: ti.template(), byy: ti.template(), bxy: ti.template(),
+):
+    """Row pass over x, y, x^2, y^2, xy (x = render of slot 0, y = ground truth of ``view``)."""
+    for r, c in ti.ndrange(height, width):
+        sx, sy, sxx, syy, sxy = _zero3(), _zero3(), _zero3(), _zero3(), _zero3()
+        for k in ti.static(range(taps.shape[0])):
+            cc = c + k - taps.shape[0] // 2
+            if 0 <= cc < width:  # zero padding, as conv2d(padding=size // 2)
+                w = taps[k]
+                x = color[0, r, cc]
+                y = gt[view, r, cc]
+                sx += w * x
+                sy += w * y
+                sxx += w * x * x
+                syy += w * y * y
+                sxy += w * x * y
+        bx[r, c], by[r, c], bxx[r, c], byy[r, c], bxy[r, c] = sx, sy, sxx, syy, sxy
+
+
+@ti.kernel
+def _ssim_columns(
+    height: ti.i32, width: ti.i32, taps: ti.template(), bx: ti.template(), by: ti.template(), bxx: ti.template(),
+    byy: ti.template(), bxy: ti.template(), c1: float, c2: float, ssim: ti.template(), d_mu: ti.template(),
+    d_sxx: ti.template(), d_sxy: ti.template(),
+):
+    """Column pass, then per pixel the SSIM summed over channels and, per channel, its partial
+    derivatives with respect to mu_x, Sxx = G * x^2 and Sxy = G * xy."""
+    for r, c in ti.ndrange(height, width):
+        mx, my, mxx, myy, mxy = _zero3(), _zero3(), _zero3(), _zero3(), _zero3()
+        for k in ti.static(range(taps.shape[0])):
+            rr = r + k - taps.shape[0] // 2
+            if 0 <= rr < height:
+                w = taps[k]
+                mx += w * bx[rr, c]
+                my += w * by[rr, c]
+                mxx += w * bxx[rr, c]
+                myy += w * byy[rr, c]
+                mxy += w * bxy[rr, c]
+        a1 = 2.0 * mx * my + c1
+        a2 = 2.0 * (mxy - mx * my) + c2
+        b1 = mx * mx + my * my + c1
+        b2 = (mxx - mx * mx) + (myy - my * my) + c2
+        s = a1 * a2 / (b1 * b2)
+        ssim[r, c] = s.sum()
+        # quotient rule on a1 a2 / (b1 b2); var_x = Sxx - mu_x^2 and cov = Sxy - mu_x mu_y
+        d_mu[r, c] = (2.0 * my * a2 - 2.0 * my * a1 - s * (2.0 * mx * b2 - 2.0 * mx * b1)) / (b1 * b2)
+        d_sxx[r, c] = -s / b2
+        d_sxy[r, c] = 2.0 * a1 / (b1 * b2)
+
+
+@ti.kernel
+def _ssim_backward_rows(
+    height: ti.i32, width: ti.i32, taps: ti.template(), ssim: ti.template(), d_mu: ti.template(),
+    d_sxx: ti.template(), d_sxy: ti.template(), g_mu: ti.template(), g_sxx: ti.template(), g_sxy: ti.template(),
+):
+    """Row pass of the gather: G_rows * (dL/dS dS/d(mu_x, Sxx, Sxy))."""
+    for r, c in ti.ndrange(height, width):
+        a, b, e = _zero3(), _zero3(), _zero3()
+        for k in ti.static(range(taps.shape[0])):
+            cc = c + k - taps.shape[0] // 2
+            if 0 <= cc < width:
+                wg = taps[k] * ssim.grad[r, cc]
+                a += wg * d_mu[r, cc]
+                b += wg * d_sxx[r, cc]
+                e += wg * d_sxy[r, cc]
+        g_mu[r, c], g_sxx[r, c], g_sxy[r, c] = a, b, e
+
+
+@ti.kernel
+def _ssim_backward_columns(
+    color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32, taps: ti.template(),
+    g_mu: ti.template(), g_sxx: ti.template(), g_sxy: ti.template(),
+):
+    """Column pass of the gather, then dL/dx = A + 2 x B + y C into the colour gradient."""
+    for r, c in ti.ndrange(height, width):
+        a, b, e = _zero3(), _zero3(), _zero3()
+        for k in ti.static(range(taps.shape[0])):
+            rr = r + k - taps.shape[0] // 2
+            if 0 <= rr < height:
+                w = taps[k]
+                a += w * g_mu[rr, c]
+                b += w * g_sxx[rr, c]
+                e += w * g_sxy[rr, c]
+        color.grad[0, r, c] += a + 2.0 * color[0, r, c] * b + gt[view, r, c] * e
+
+
+@ti.kernel
+def _add_rgb(
+    color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32, ssim: ti.template(),
+    l1_weight: float, dssim_weight: float, inv_n: float, loss: ti.template(),
+):
+    """loss += l1_weight * mean |x - y| + dssim_weight * (1 - mean SSIM), inv_n = 1 / (3 H W)."""
+    for r, c in ti.ndrange(height, width):
+        l1 = ti.abs(color[0, r, c] - gt[view, r, c]).sum()
+        loss[None] += inv_n * (l1_weight * l1 + dssim_weight * (3.0 - ssim[r, c]))
+
+
+# Reporting kernels are separate from the differentiated ones: the adjoint of a kernel replays its
+# forward statements, so an accumulation into a field without gradient would be counted twice.
+@ti.kernel
+def _rgb_terms(color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32,
+               ssim: ti.template(), inv_n: float, sums: ti.template()):
+    for r, c in ti.ndrange(height, width):
+        sums[0] += inv_n * ti.abs(color[0, r, c] - gt[view, r, c]).sum()
+        sums[1] += inv_n * ssim[r, c]
+
+
+@ti.kernel
+def _squared_error_sum(color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32,
+                       sums: ti.template()):
+    for r, c in ti.ndrange(height, width):
+        d = ti.math.clamp(color[0, r, c], 0.0, 1.0) - gt[view, r, c]
+        sums[2] += (d * d).sum()
+
+
+@ti.kernel
+def _zero(sums: ti.template()):
+    for k in range(sums.shape[0]):
+        sums[k] = 0.0
+
+
+class PhotometricLoss:
+    """L_rgb and PSNR of ``frames`` slot 0 against the ground truth of one training view.
+
+    images: list of (H, W, 3) arrays in [0, 1], one per training view, at the training
+    resolution (fixed for the run; copied once into a (n_views, H, W) Vector(3) field ``gt``).
+    frames: the FrameBuffers the renderer writes; each image must fit its capacity.
+    """
+
+    def __init__(self, images, frames, cfg: LossConfig):
+        real = arch.settings().real
+        if len(images) == 0:
+            raise ValueError("PhotometricLoss needs at least one ground-truth image")
+        self.sizes = []
+        for k, image in enumerate(images):
+            image = np.asarray(image)
+            if image.ndim != 3 or image.shape[2] != 3:
+                raise ValueError(f"ground-truth image {k} has shape {image.shape}, expected (H, W, 3)")
+            if not frames.fits(image.shape[0], image.shape[1]):
+                raise ValueError(f"ground-truth image {k} ({image.shape[0]}x{image.shape[1]}) exceeds the "
+                                 f"frame buffers ({frames.height}x{frames.width})")
+            if not np.all(np.isfinite(image)):
+                raise ValueError(f"ground-truth image {k} contains NaN or inf")
+            self.sizes.append(image.shape[:2])
+        self.cfg, self.frames = cfg, frames
+        height, width = frames.height, frames.width
+        gt = np.zeros((len(images), height, width, 3), dtype=arch.settings().np_real)
+        for k, image in enumerate(images):
+            gt[k, : image.shape[0], : image.shape[1]] = image
+        self.gt = ti.Vector.field(3, real, shape=gt.shape[:3])
+        self.gt.from_numpy(gt)
+        self.taps = ti.field(real, shape=cfg.ssim_window)
+        self.taps.from_numpy(gaussian_window(cfg.ssim_window, cfg.ssim_sigma).astype(gt.dtype))
+
+        def image_fields(count):
+            return [ti.Vector.field(3, real, shape=(height, width)) for _ in range(count)]
+
+        self.blurred = image_fields(5)  # row pass of x, y, x^2, y^2, xy
+        self.ssim_partials = image_fields(3)  # dS/dmu_x, dS/dSxx, dS/dSxy per channel
+        self.gathered = image_fields(3)  # row pass of the backward gather
+        self.ssim = ti.field(real, shape=(height, width), needs_grad=True)  # SSIM summed over channels
+
+        @ti.ad.grad_replaced
+        def ssim_map(view, height, width):
+            _blur_rows(self.frames.color, self.gt, view, height, width, self.taps, *self.blurred)
+            _ssim_columns(height, width, self.taps, *self.blurred, cfg.ssim_c1, cfg.ssim_c2, self.ssim,
+                          *self.ssim_partials)
+
+        @ti.ad.grad_for(ssim_map)
+        def ssim_map_grad(view, height, width):
+            _ssim_backward_rows(height, width, self.taps, self.ssim, *self.ssim_partials, *self.gathered)
+            _ssim_backward_columns(self.frames.color, self.gt, view, height, width, self.taps, *self.gathered)
+
+        self._ssim_map = ssim_map
+        self.sums = ti.field(real, shape=3)  # mean L1, mean SSIM, sum of squared errors (no grad)
+        self._last_view = None
+
+    def _view_size(self, view: int):
+        if not 0 <= view < len(self.sizes):
+            raise ValueError(f"view {view} is not a training view (0..{len(self.sizes) - 1})")
+        if tuple(self.frames.sizes[0]) != tuple(self.sizes[view]):
+            raise ValueError(f"slot 0 holds a {self.frames.sizes[0]} render but view {view} is {self.sizes[view]}")
+        return self.sizes[view]
+
+    def add_rgb(self, loss, view: int, weight: float = 1.0):
+        """loss += weight * (0.8 L1 + 0.2 (1 - SSIM)) of slot 0 against view ``view``. At most one
+        call per Tape: the SSIM intermediates of a second call would replace the first's."""
+        height, width = self._view_size(view)
+        self._last_view = view
+        self._ssim_map(view, height, width)
+        _add_rgb(self.frames.color, self.gt, view, height, width, self.ssim,
+                 weight * self.cfg.l1_weight, weight * self.cfg.dssim_weight, 1.0 / (3.0 * height * width),
+                 loss)
+
+    def last_terms(self) -> dict:
+        """{"l1": mean |x - y|, "ssim": mean SSIM} (floats) of the last ``add_rgb``'s view and the
+        render still in slot 0. No gradient; call it outside the Tape, before the next render."""
+        if self._last_view is None:
+            raise RuntimeError("last_terms() before any add_rgb()")
+        height, width = self._view_size(self._last_view)
+        _zero(self.sums)
+        _rgb_terms(self.frames.color, self.gt, self._last_view, height, width, self.ssim,
+                   1.0 / (3.0 * height * width), self.sums)
+        l1, ssim, _ = self.sums.to_numpy()
+        return {"l1": float(l1), "ssim": float(ssim)}
+
+    def psnr(self, view: int) -> float:
+        """PSNR in dB of slot 0 (clamped to [0, 1]) against view ``view``: 10 log10(1 / MSE),
+        MSE over pixels and channels. No gradient; not for use inside a Tape."""
+        height, width = self._view_size(view)
+        _zero(self.sums)
+        _squared_error_sum(self.frames.color, self.gt, view, height, width, self.sums)
+        mse = float(self.sums[2]) / (3.0 * height * width)
+        return math.inf if mse == 0.0 else -10.0 * math.log10(mse)
+
+
+@ti.kernel
+def _count_visible(radius: ti.template(), slot: ti.i32, n: ti.i32, count: ti.template()):
+    for i in range(n):
+        if radius[slot, i] > 0:
+            count[None] += 1
+
+
+@ti.kernel
+def _add_min_scale(log_scale: ti.template(), radius: ti.template(), slot: ti.i32, n: ti.i32,
+                   count: ti.template(), weight: float, loss: ti.template()):
+    for i in range(n):
+        if radius[slot, i] > 0:
+            s = ti.exp(log_scale[i])
+            loss[None] += weight / count[None] * ti.min(s[0], s[1], s[2])
+
+
+class ScaleFlattening:
+    """PGSR's flattening term: weight * mean over the Gaussians visible in ``slot`` (projected
+    radius > 0) of min(exp(log_scale)) (scene units of the training frame; default weight 100)."""
+
+    def __init__(self, cfg: LossConfig):
+        self.cfg = cfg
+        self.visible = ti.field(ti.i32, shape=())
+
+    def add(self, loss, store, projected, slot: int = 0, weight: float = 1.0) -> int:
+        """loss += weight * scale_weight * mean min scale; returns the number of visible Gaussians
+        (nothing is added when none is visible)."""
+        if projected.capacity < store.count:
+            raise ValueError(f"projected buffers hold {projected.capacity} Gaussians, the store {store.count}")
+        ti.ad.no_grad(self._count)(projected, slot, store.count)
+        visible = int(self.visible[None])
+        if visible > 0:
+            _add_min_scale(store.params["log_scale"], projected.radius, slot, store.count, self.visible,
+                           weight * self.cfg.scale_weight, loss)
+        return visible
+
+    def _count(self, projected, slot, n):
+        self.visible[None] = 0
+        _count_visible(projected.radius, slot, n, self.visible)

@@ -1,0 +1,334 @@
+"""CPU-tuned blend: each tile row of 16 pixels is one vector of lanes.
+
+Same semantics as blend.py (cut-offs, the pair that would push T below 1e-4 is not blended, the
+alpha clamp and its gradient mask), organised for the CPU [renderer §2.10, §6.2]:
+
+* one task per tile (``block_dim=1``), its 16 rows in turn; a row keeps the state of its 16 pixels
+  in ``ti.static``-unrolled vectors, updated branch-free with ``ti.select``, so that LLVM emits
+  SIMD code;
+* the exponential is an inline polynomial (``fast_exp``): ``ti.exp`` is a scalar libm call that
+  blocks vectorisation;
+* a row skips a Gaussian whose ellipse {alpha >= 1/255} misses the row's 16 pixels (``row_reached``),
+  before any per-pixel work; a row stops when all its pixels have saturated;
+* the backward accumulates each Gaussian's gradient over a row's lanes in registers and adds it to
+  a per-intersection buffer with plain stores (the tile's task owns that part of the buffer);
+  ``scatter_gradients`` then adds every intersection's sums to its Gaussian: one atomic add per
+  intersection and parameter instead of one per blended pixel.
+
+The per-Gaussian inputs are packed into one record per Gaussian (``pack_records``) so that a row
+reads one contiguous vector per listed Gaussian.
+"""
+
+
+import functools
+import math
+
+import taichi as ti
+
+from dpgs_ti import arch
+from dpgs_ti.config import RasterConfig
+
+# e^r on |r| <= ln(2)/2: polynomial interpolating e^r at the 7 Chebyshev nodes of that interval
+# (numpy polyfit in float64), relative error 2.5e-9 -- below float32 rounding, and small enough
+# in float64 that the renderer still matches the float64 reference to 1e-5 and finite
+# differences to 1e-4 (tests/test_render_rows.py checks the bound).
+EXP_COEFFS = (0.9999999999999997, 1.0000000377162146, 0.5000000047117752, 0.16666415514648764,
+              0.0416663528964736, 0.00837512639865325, 0.001394110846129596)
+LN2_HI = 0.693145751953125  # ln 2 split so that n * LN2_HI is exact for |n| < 2^11 (Cody-Waite)
+LN2_LO = 1.4286068203094172e-06
+LOG2E = 1.4426950408889634
+
+# A row skips a Gaussian only when its largest power along the row is below the pair test's
+# threshold by this much: rounding in the per-pixel power can never turn such a pair into a blended one.
+ROW_TEST_MARGIN = 1e-2
+
+# record layout (pack_records): mean2d, conic (a, b, c), opacity, power floor, colour, normal, distance
+R_MX, R_MY, R_A, R_B, R_C, R_OPA, R_FLOOR, R_COL, R_NRM, R_DST = 0, 1, 2, 3, 4, 5, 6, 7, 10, 13
+RECORD_SIZE = 14
+# per-intersection gradient sums: colour, opacity, mean2d, conic, |d mean2d| (AbsGS), normal, distance
+G_COL, G_OPA, G_MEAN, G_CONIC, G_ABS, G_NRM, G_DST = 0, 3, 4, 6, 9, 11, 14
+GRAD_SIZE = 15
+
+
+@functools.cache
+def fast_exp_func():
+    """A ti.func e^x for x <= 0 (scalar or vector), exact to 2.5e-9 relative for x >= -16.
+
+    Inputs below -16 are clamped there: the blend only needs e^x for x >= ln(1/255)."""
+    real = arch.settings().real
+    int_type, mantissa_bits, bias = (ti.i64, 52, 1023) if real == ti.f64 else (ti.i32, 23, 127)
+
+    @ti.func
+    def exp2_int(n):
+        """2^n for an integer-valued float n in the normal range, by writing the exponent bits."""
+        out = n
+        if ti.static(isinstance(n, ti.Matrix)):
+            for lane in ti.static(range(n.n)):
+                out[lane] = ti.bit_cast((ti.cast(n[lane], int_type) + bias) << mantissa_bits, real)
+        else:
+            out = ti.bit_cast((ti.cast(n, int_type) + bias) << mantissa_bits, real)
+        return out
+
+    @ti.func
+    def fast_exp(x):
+        x = ti.max(x, -16.0)
+        n = ti.floor(x * LOG2E + 0.5)
+        r = x - n * LN2_HI - n * LN2_LO
+        p = r * 0.0 + EXP_COEFFS[6]
+        for i in ti.static(range(5, -1, -1)):
+            p = p * r + EXP_COEFFS[i]
+        return p * exp2_int(n)
+
+    return fast_exp
+
+
+@functools.cache
+def row_blend_kernels(cfg: RasterConfig, geometry: bool):
+    """(pack_records, forward, backward, scatter_gradients) for one config; ``geometry`` adds the
+    normal and distance channels."""
+    tile = cfg.tile_size
+    log_alpha_min = math.log(cfg.alpha_min)
+    fast_exp = fast_exp_func()
+    lanes = ti.static(range(tile))
+
+    @ti.func
+    def lane_vector(value):
+        return ti.Vector([value for _ in lanes])
+
+    @ti.func
+    def row_reached(rec, dy, x_first):
+        """Whether any pixel of the row (pixel x in [x_first, x_first + tile), offset dy = my - y)
+        can pass the pair test alpha >= 1/255: the power along the row peaks at
+        dx = -b dy / a with -dy^2 (c - b^2/a) / 2, and must reach ln(1/255) - ln(opacity)."""
+        a, b = rec[R_A], rec[R_B]
+        peak = -0.5 * dy * dy * (rec[R_C] - b * b / a)
+        reached = False
+        if peak >= rec[R_FLOOR]:
+            half_width = ti.sqrt(2.0 * (peak - rec[R_FLOOR]) / a)
+            centre = rec[R_MX] + b * dy / a
+            reached = centre + half_width >= x_first and centre - half_width <= x_first + tile - 1
+        return reached
+
+    @ti.func
+    def lane_alpha(rec, dx, dy):
+        """(alpha, G, power, keep) of a row's lanes; keep: the pair passes the 3DGS cut-offs."""
+        power = -0.5 * (rec[R_A] * dx * dx + rec[R_C] * dy * dy) - rec[R_B] * dx * dy
+        G = fast_exp(ti.min(power, 0.0))
+        alpha = ti.min(cfg.alpha_max, rec[R_OPA] * G)
+        keep = (power <= 0.0) & (power >= log_alpha_min) & (alpha >= cfg.alpha_min)
+        return alpha, G, keep
+
+    @ti.kernel
+    def pack_records(n: ti.i32, slot: ti.i32, p_mean2d: ti.template(), p_conic: ti.template(),
+                     p_opacity: ti.template(), p_color: ti.template(), p_normal: ti.template(),
+                     p_dist: ti.template(), records: ti.template()):
+        for i in range(n):
+            m, con, opa, col = p_mean2d[slot, i], p_conic[slot, i], p_opacity[slot, i], p_color[slot, i]
+            # alpha = opa G >= 1/255 needs power >= ln(1/255) - ln(opa); +inf where opa = 0
+            floor = log_alpha_min - ti.log(opa) - ROW_TEST_MARGIN
+            nrm = ti.Vector([0.0, 0.0, 0.0])
+            dst = 0.0
+            if ti.static(geometry):
+                nrm = p_normal[slot, i]
+                dst = p_dist[slot, i]
+            records[slot, i] = ti.Vector([m[0], m[1], con[0], con[1], con[2], opa, floor, col[0], col[1], col[2],
+                                          nrm[0], nrm[1], nrm[2], dst])
+
+    @ti.kernel
+    def forward(
+        slot: ti.i32,
+        width: ti.i32,
+        height: ti.i32,
+        background: ti.math.vec3,
+        ids: ti.template(),
+        ranges: ti.template(),
+        records: ti.template(),
+        out_color: ti.template(),
+        out_alpha: ti.template(),
+        out_normal: ti.template(),
+        out_dist: ti.template(),
+        out_final_T: ti.template(),
+        out_walked: ti.template(),
+    ):
+        tiles_x = (width + tile - 1) // tile
+        tiles_y = (height + tile - 1) // tile
+        ti.loop_config(block_dim=1)
+        for tid in range(tiles_x * tiles_y):
+            x0 = (tid % tiles_x) * tile
+            y0 = (tid // tiles_x) * tile
+            start, end = ranges[slot, tid][0], ranges[slot, tid][1]
+            lane_x = ti.Vector([ti.cast(x0 + lane, float) for lane in lanes])
+            in_image = ti.Vector([ti.select(x0 + lane < width, 1, 0) for lane in lanes])
+            for row in range(tile):
+                py = y0 + row
+                if py < height:
+                    T = lane_vector(1.0)
+                    col = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
+                    nrm = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
+                    dst = lane_vector(0.0)
+                    live = in_image
+                    walked = lane_vector(end)
+                    for k in range(start, end):
+                        rec = records[slot, ids[slot, k]]
+                        dy = rec[R_MY] - py
+                        if row_reached(rec, dy, x0):
+                            alpha, G, keep = lane_alpha(rec, rec[R_MX] - lane_x, dy)
+                            keep = keep & (live != 0)
+                            next_T = T * (1.0 - alpha)
+                            stop = keep & (next_T < cfg.transmittance_min)
+                            blend = keep & (next_T >= cfg.transmittance_min)
+                            w = ti.select(blend, alpha * T, 0.0)
+                            col += ti.Vector([rec[R_COL], rec[R_COL + 1], rec[R_COL + 2]]).outer_product(w)
+                            if ti.static(geometry):
+                                nrm += ti.Vector([rec[R_NRM], rec[R_NRM + 1], rec[R_NRM + 2]]).outer_product(w)
+                                dst += w * rec[R_DST]
+                            T = ti.select(blend, next_T, T)
+                            walked = ti.select(stop, k, walked)
+                            live = ti.select(stop, 0, live)
+                            if live.sum() == 0:
+                                break
+                    for lane in ti.static(range(tile)):
+                        if x0 + lane < width:
+                            px = x0 + lane
+                            out_color[slot, py, px] = ti.Vector([col[0, lane], col[1, lane], col[2, lane]]) \
+                                + T[lane] * background
+                            out_alpha[slot, py, px] = 1.0 - T[lane]
+                            out_final_T[slot, py, px] = T[lane]
+                            out_walked[slot, py, px] = walked[lane]
+                            if ti.static(geometry):
+                                out_normal[slot, py, px] = ti.Vector([nrm[0, lane], nrm[1, lane], nrm[2, lane]])
+                                out_dist[slot, py, px] = dst[lane]
+
+    @ti.kernel
+    def backward(
+        slot: ti.i32,
+        width: ti.i32,
+        height: ti.i32,
+        ids: ti.template(),
+        ranges: ti.template(),
+        records: ti.template(),
+        out_color: ti.template(),
+        out_alpha: ti.template(),
+        out_normal: ti.template(),
+        out_dist: ti.template(),
+        out_final_T: ti.template(),
+        out_walked: ti.template(),
+        sums: ti.types.ndarray(dtype=ti.types.vector(GRAD_SIZE, arch.settings().real), ndim=1),
+    ):
+        """Per intersection k, the gradient sums over the pixels of its tile, into sums[k].
+
+        Front to back as the forward. With q = g . f (the output gradient dotted with the
+        Gaussian's features, all channels) and S = g . out - g_alpha T_final per pixel, the part
+        behind Gaussian i is S - F_i where F_i = sum_{j <= i} w_j q_j, so
+            dL/dalpha_i = T_i q_i - (S - F_i) / (1 - alpha_i)
+        (blend.py's formula, the background and alpha terms folded into S)."""
+        tiles_x = (width + tile - 1) // tile
+        tiles_y = (height + tile - 1) // tile
+        ti.loop_config(block_dim=1)
+        for tid in range(tiles_x * tiles_y):
+            x0 = (tid % tiles_x) * tile
+            y0 = (tid // tiles_x) * tile
+            start, end = ranges[slot, tid][0], ranges[slot, tid][1]
+            for k in range(start, end):
+                sums[k] = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
+            lane_x = ti.Vector([ti.cast(x0 + lane, float) for lane in lanes])
+            for row in range(tile):
+                py = y0 + row
+                if py < height:
+                    g_col = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
+                    g_nrm = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
+                    g_dst = lane_vector(0.0)
+                    S = lane_vector(0.0)
+                    walked = lane_vector(start)
+                    row_end = start
+                    for lane in ti.static(range(tile)):
+                        if x0 + lane < width:
+                            px = x0 + lane
+                            gc = out_color.grad[slot, py, px]
+                            s = gc.dot(out_color[slot, py, px]) - out_alpha.grad[slot, py, px] * out_final_T[slot, py, px]
+                            for ch in ti.static(range(3)):
+                                g_col[ch, lane] = gc[ch]
+                            if ti.static(geometry):
+                                gn = out_normal.grad[slot, py, px]
+                                g_dst[lane] = out_dist.grad[slot, py, px]
+                                s += gn.dot(out_normal[slot, py, px]) + g_dst[lane] * out_dist[slot, py, px]
+                                for ch in ti.static(range(3)):
+                                    g_nrm[ch, lane] = gn[ch]
+                            S[lane] = s
+                            walked[lane] = out_walked[slot, py, px]
+                            row_end = ti.max(row_end, walked[lane])
+                    T = lane_vector(1.0)
+                    F = lane_vector(0.0)
+                    for k in range(start, row_end):
+                        rec = records[slot, ids[slot, k]]
+                        dy = rec[R_MY] - py
+                        if row_reached(rec, dy, x0):
+                            dx = rec[R_MX] - lane_x
+                            alpha, G, keep = lane_alpha(rec, dx, dy)
+                            keep = keep & (k < walked)
+                            w = ti.select(keep, alpha * T, 0.0)
+                            q = g_col.transpose() @ ti.Vector([rec[R_COL], rec[R_COL + 1], rec[R_COL + 2]])
+                            if ti.static(geometry):
+                                q += g_nrm.transpose() @ ti.Vector([rec[R_NRM], rec[R_NRM + 1], rec[R_NRM + 2]])
+                                q += g_dst * rec[R_DST]
+                            F += w * q
+                            d_alpha = T * q - (S - F) / (1.0 - alpha)
+                            T = ti.select(keep, T * (1.0 - alpha), T)
+                            opa_G = rec[R_OPA] * G
+                            has_grad = keep
+                            if ti.static(cfg.mask_clamp_gradient):
+                                has_grad = keep & (opa_G <= cfg.alpha_max)
+                            d_alpha = ti.select(has_grad, d_alpha, 0.0)
+                            d_power = opa_G * d_alpha
+                            a, b, c = rec[R_A], rec[R_B], rec[R_C]
+                            d_mx = -d_power * (a * dx + b * dy)
+                            d_my = -d_power * (c * dy + b * dx)
+                            d_power_dx = d_power * dx
+                            out = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
+                            col_sums = g_col @ w
+                            for ch in ti.static(range(3)):
+                                out[G_COL + ch] = col_sums[ch]
+                            out[G_OPA] = (G * d_alpha).sum()
+                            out[G_MEAN] = d_mx.sum()
+                            out[G_MEAN + 1] = d_my.sum()
+                            # dy is the same for the whole row
+                            out[G_CONIC] = -0.5 * (d_power_dx * dx).sum()
+                            out[G_CONIC + 1] = -dy * d_power_dx.sum()
+                            out[G_CONIC + 2] = -0.5 * dy * dy * d_power.sum()
+                            out[G_ABS] = ti.abs(d_mx).sum()
+                            out[G_ABS + 1] = ti.abs(d_my).sum()
+                            if ti.static(geometry):
+                                nrm_sums = g_nrm @ w
+                                for ch in ti.static(range(3)):
+                                    out[G_NRM + ch] = nrm_sums[ch]
+                                out[G_DST] = (w * g_dst).sum()
+                            sums[k] = sums[k] + out  # this task owns sums[start:end]: no atomic
+
+    @ti.kernel
+    def scatter_gradients(
+        n_isect: ti.i32,
+        slot: ti.i32,
+        ids: ti.template(),
+        sums: ti.types.ndarray(dtype=ti.types.vector(GRAD_SIZE, arch.settings().real), ndim=1),
+        p_mean2d: ti.template(),
+        p_conic: ti.template(),
+        p_opacity: ti.template(),
+        p_color: ti.template(),
+        p_normal: ti.template(),
+        p_dist: ti.template(),
+        p_absgrad2d: ti.template(),
+    ):
+        """Add each intersection's sums to its Gaussian's gradients (atomic adds)."""
+        for k in range(n_isect):
+            g = ids[slot, k]
+            s = sums[k]
+            p_color.grad[slot, g] += ti.Vector([s[G_COL], s[G_COL + 1], s[G_COL + 2]])
+            p_opacity.grad[slot, g] += s[G_OPA]
+            p_mean2d.grad[slot, g] += ti.Vector([s[G_MEAN], s[G_MEAN + 1]])
+            p_conic.grad[slot, g] += ti.Vector([s[G_CONIC], s[G_CONIC + 1], s[G_CONIC + 2]])
+            p_absgrad2d[slot, g] += ti.Vector([s[G_ABS], s[G_ABS + 1]])
+            if ti.static(geometry):
+                p_normal.grad[slot, g] += ti.Vector([s[G_NRM], s[G_NRM + 1], s[G_NRM + 2]])
+                p_dist.grad[slot, g] += s[G_DST]
+
+    return pack_records, forward, backward, scatter_gradients

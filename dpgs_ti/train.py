@@ -1,0 +1,244 @@
+"""The DP-GS training loop.
+
+Each iteration (README "Training loop"):
+1. pick a training view r at random and its neighbour s (dpgs_ti.mvs.select_neighbours);
+2. under one ti.ad.Tape: render r with all channels into slot 0;
+   once L_dp is active, render s without gradients into slot 1 (tape paused), compute the depth
+   confidence C = C_geo * C_pho of r against s, its mask C > tau, and the normal-guided propagation
+   from that mask; once L_ds is active, detect r's abnormal depth edges and draw the L_ds pairs
+   (tape paused, so that the backward sees the same pairs); then add
+   L_rgb + 0.5 L_dp + 0.03 L_ds + 0.1 L_normal + 100 L_scale (each from its start iteration, each
+   switchable for the ablations); s itself is not supervised in that iteration;
+3. back-propagate, accumulate densification statistics, decay opacities (Binocular3DGS, before the
+   step), Adam step, densify/prune on schedule, checkpoint on schedule.
+Training runs in the unit-sphere frame given by scene.scale_mat.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import taichi as ti
+
+from dpgs_ti import arch
+from dpgs_ti.camera import Camera
+from dpgs_ti.config import TrainConfig
+from dpgs_ti.densify import accumulate_stats, decay_due, decay_opacity, densify_and_prune, densify_due, \
+    init_from_points, stats_due
+from dpgs_ti.losses import PhotometricLoss, ScaleFlattening
+from dpgs_ti.mvs import (AbnormalEdges, ConfidenceMap, DepthPropagation, NormalPriorLoss, ViewPriors,
+                         add_depth_propagation_loss, add_edge_smoothing_loss, select_neighbours)
+from dpgs_ti.optim import Adam, active_sh_degree
+from dpgs_ti.render import Renderer
+from fields.gaussians import GaussianStore
+from scenes.scene import Scene
+
+REF_SLOT, NEIGHBOUR_SLOT = 0, 1
+
+
+@contextlib.contextmanager
+def tape_paused():
+    """Kernels launched inside are not recorded by the active ti.ad.Tape (no gradient through
+    them). Unlike ti.ad.no_grad this nests safely around functions that use grad_replaced."""
+    runtime = ti.lang.impl.get_runtime()
+    tape, runtime.target_tape = runtime.target_tape, None
+    try:
+        yield
+    finally:
+        runtime.target_tape = tape
+
+
+def cameras_extent(cameras: list[Camera]) -> float:
+    """3DGS getNerfppNorm radius: 1.1 x the largest distance of a camera centre from their mean."""
+    centres = np.stack([c.center for c in cameras])
+    return 1.1 * float(np.linalg.norm(centres - centres.mean(axis=0), axis=1).max())
+
+
+@dataclass
+class StepRecord:
+    iteration: int
+    view: int
+    neighbour: int | None
+    losses: dict
+    gaussians: int
+    seconds: float
+
+
+@dataclass
+class History:
+    records: list = field(default_factory=list)
+    densify_events: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"records": [r.__dict__ for r in self.records], "densify_events": self.densify_events}
+
+    @staticmethod
+    def from_dict(d: dict) -> "History":
+        return History([StepRecord(**r) for r in d.get("records", [])], list(d.get("densify_events", [])))
+
+
+class Trainer:
+    """Holds every field of one run; ``step`` advances one iteration.
+
+    scene: the training views (images at the training resolution, optional masks and normal
+    priors); points_world (N, 3) and colors (N, 3) in [0, 1]: the initial point cloud in the
+    scene's world frame.
+    """
+
+    def __init__(self, scene: Scene, points_world: np.ndarray, colors: np.ndarray, cfg: TrainConfig):
+        arch.settings()
+        if len(scene.views) < 2:
+            raise ValueError(f"scene {scene.source}: DP-GS needs at least 2 views, got {len(scene.views)}")
+        self.scene, self.cfg = scene, cfg
+        self.cameras = scene.unit_cameras()
+        self.n_views = len(self.cameras)
+        height = max(c.height for c in self.cameras)
+        width = max(c.width for c in self.cameras)
+        self.extent = cameras_extent(self.cameras)
+        self.rng = np.random.default_rng(cfg.seed)
+
+        self.store = GaussianStore(max(len(points_world), 1), sh_degree=cfg.gaussians.sh_degree)
+        init_from_points(self.store, scene.to_unit(points_world), colors, cfg.init)
+        self.renderer = Renderer(height, width, slots=2, cfg=cfg.raster)
+        self.frames = self.renderer.frames
+        self.photometric = PhotometricLoss([v.image for v in scene.views], self.frames, cfg.loss)
+        self.scale_loss = ScaleFlattening(cfg.loss)
+        self.has_priors = all(v.normal_prior is not None for v in scene.views)
+        self.priors = ViewPriors.from_views(scene.views) if self.has_priors else None
+        needs_priors = cfg.loss.use_normal_prior or cfg.loss.use_dp or cfg.loss.use_ds
+        if needs_priors and not self.has_priors:
+            missing = [v.name or str(v.index) for v in scene.views if v.normal_prior is None]
+            raise ValueError(f"scene {scene.source}: views {', '.join(missing)} have no normal prior, which "
+                             f"L_normal, L_dp and L_ds need (give --normals or switch those terms off)")
+        self.neighbours = select_neighbours(self.cameras, cfg.neighbours)
+        if needs_priors:
+            self.confidence = ConfidenceMap(height, width, cfg.confidence)
+            self.propagation = DepthPropagation(height, width, cfg.propagation)
+            self.edges = AbnormalEdges(self.priors, cfg.edges)
+            self.normal_loss = NormalPriorLoss(cfg.loss.geometry.normal_min_alpha)
+        self.optimizer = Adam(cfg.optim, self.extent)
+        self.loss = ti.field(arch.settings().real, shape=(), needs_grad=True)
+        self.history = History()
+        self.iteration = 0  # iterations completed
+
+    # -- the schedule ---------------------------------------------------------------------------
+    def active_terms(self, iteration: int) -> dict:
+        """Which loss terms are on at ``iteration`` (start iterations and ablation switches)."""
+        loss = self.cfg.loss
+        return {
+            "rgb": True,
+            "scale": loss.scale_weight > 0 and iteration >= loss.scale_from_iter,
+            "normal": loss.use_normal_prior and iteration >= loss.normal_from_iter,
+            "dp": loss.use_dp and iteration >= loss.dp_from_iter,
+            "ds": loss.use_ds and iteration >= loss.ds_from_iter,
+        }
+
+    # -- one iteration --------------------------------------------------------------------------
+    def step(self) -> StepRecord:
+        it = self.iteration + 1  # 1-based, as 3DGS counts
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        view = int(self.rng.integers(self.n_views))
+        neighbour = self.neighbours[view][int(self.rng.integers(len(self.neighbours[view])))]
+        terms = self.active_terms(it)
+        cam = self.cameras[view]
+        sh_degree = active_sh_degree(it, cfg.optim, self.store.sh_degree)
+        weights = cfg.loss.geometry
+        losses = {}
+
+        def added(name, before):
+            losses[name] = float(self.loss[None]) - before
+            return float(self.loss[None])
+
+        with ti.ad.Tape(self.loss):
+            self.renderer.render(self.store, cam, REF_SLOT, sh_degree=sh_degree)
+            if terms["dp"]:
+                with tape_paused():
+                    src = self.cameras[neighbour]
+                    self.renderer.render(self.store, src, NEIGHBOUR_SLOT, sh_degree=sh_degree)
+                    self.confidence.compute(self.frames, self.priors, cam, view, [(src, neighbour, NEIGHBOUR_SLOT)],
+                                            ref_slot=REF_SLOT)
+                    self.propagation.run(self.frames, self.confidence.mask, self.priors, cam, view, ref_slot=REF_SLOT)
+            if terms["ds"]:
+                with tape_paused():
+                    self.edges.detect(self.frames, cam, view, ref_slot=REF_SLOT)
+                    self.edges.sample_pairs(self.frames, self.rng)
+            total = 0.0
+            self.photometric.add_rgb(self.loss, view)
+            total = added("rgb", total)
+            if terms["scale"]:
+                self.scale_loss.add(self.loss, self.store, self.renderer.proj, REF_SLOT)
+                total = added("scale", total)
+            if terms["normal"]:
+                self.normal_loss.add(self.frames, self.priors, cam, view, self.loss, weights.lambda_normal)
+                total = added("normal", total)
+            if terms["dp"]:
+                add_depth_propagation_loss(self.frames, self.propagation, self.loss, weights.lambda_dp)
+                total = added("dp", total)
+            if terms["ds"]:
+                add_edge_smoothing_loss(self.frames, self.edges, self.priors, cam, view, self.loss, weights.lambda_ds)
+                total = added("ds", total)
+        losses["total"] = float(self.loss[None])
+        if not math.isfinite(losses["total"]):
+            raise FloatingPointError(f"iteration {it}: the loss is {losses['total']} ({losses})")
+        losses["psnr"] = self.photometric.psnr(view)
+
+        densify = cfg.densify
+        if stats_due(it, densify):
+            accumulate_stats(self.store, self.renderer.proj, REF_SLOT, cam.width, cam.height)
+        if decay_due(it, densify):
+            decay_opacity(self.store, densify.opacity_decay_factor)
+        self.optimizer.step(self.store, it)
+        if densify_due(it, densify):
+            event = densify_and_prune(self.store, densify, self.extent, self.rng, it)
+            event["iteration"] = it
+            self.history.densify_events.append(event)
+            if self.store.count == 0:
+                raise RuntimeError(f"iteration {it}: pruning removed every Gaussian ({event})")
+        self.iteration = it
+        record = StepRecord(it, view, neighbour if terms["dp"] else None, losses, self.store.count,
+                            time.perf_counter() - t0)
+        self.history.records.append(record)
+        return record
+
+    # -- outputs --------------------------------------------------------------------------------
+    def render_view(self, view: int, slot: int = REF_SLOT) -> dict:
+        """Render training view ``view`` (no gradients) and return the slot's outputs as numpy
+        (colour, alpha, normal, dist, depth in unit-sphere units)."""
+        self.renderer.render(self.store, self.cameras[view], slot,
+                             sh_degree=active_sh_degree(self.iteration, self.cfg.optim, self.store.sh_degree))
+        return self.frames.to_numpy(slot)
+
+    def diagnostics(self, view: int) -> dict:
+        """Everything the previews show for ``view``: render, depth, normal and, when priors exist,
+        the confidence mask, the propagated mask and the abnormal-edge mask (H, W) arrays."""
+        out = self.render_view(view, REF_SLOT)
+        out = {k: np.array(v) for k, v in out.items()}
+        if self.has_priors:
+            cam = self.cameras[view]
+            neighbour = self.neighbours[view][0]
+            self.renderer.render(self.store, self.cameras[neighbour], NEIGHBOUR_SLOT)
+            self.confidence.compute(self.frames, self.priors, cam, view,
+                                    [(self.cameras[neighbour], neighbour, NEIGHBOUR_SLOT)], ref_slot=REF_SLOT)
+            self.propagation.run(self.frames, self.confidence.mask, self.priors, cam, view, ref_slot=REF_SLOT)
+            self.edges.detect(self.frames, cam, view, ref_slot=REF_SLOT)
+            out["confidence"] = self.confidence.to_numpy()["conf"]
+            out["confidence_mask"] = self.confidence.to_numpy()["mask"]
+            out["propagated_mask"] = self.propagation.to_numpy()["mask"]
+            out["abnormal_edges"] = self.edges.to_numpy()["abnormal"]
+        return out
+
+    # -- checkpoints ----------------------------------------------------------------------------
+    def state_extra(self) -> dict:
+        return {"history": self.history.to_dict(), "iteration": self.iteration}
+
+    def load_state(self, iteration: int, rng, optimizer_state: dict, extra: dict):
+        self.iteration = int(iteration)
+        if rng is not None:
+            self.rng = rng
+        self.optimizer.load_state_dict(optimizer_state)
+        self.history = History.from_dict(extra.get("history", {}))

@@ -1,0 +1,221 @@
+"""Float64 numpy twins of the dpgs_ti.mvs kernels and the analytic two-view scenes their tests
+share. Written independently of the kernels (vectorised over pixels, scipy's bilinear
+interpolation, mean-subtracted NCC), used only by tests."""
+
+import math
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+
+from dpgs_ti.camera import Camera
+from dpgs_ti.mvs.analytic import Plane, Sphere, fill_frame, render
+from dpgs_ti.mvs.priors import ViewPriors
+from fields.frame import FrameBuffers
+
+WIDTH, HEIGHT = 64, 48
+TEXTURE_FREQUENCY = 12.0  # rad / scene unit: periods of 4-12 px at depth 3 with f = 70 px
+INTRINSICS = dict(fx=70.0, fy=70.0, cx=31.3, cy=23.6, width=WIDTH, height=HEIGHT)
+TILTED_PLANE = [Plane((0.0, 0.0, 0.0), (0.3, -0.2, -1.0))]
+SPHERE = [Sphere((0.0, 0.05, 0.2), 0.9)]
+
+
+def cameras(n=2):
+    """Reference camera at (0, 0, -3) looking at the origin, then sources a small baseline away."""
+    eyes = [(0.0, 0.0, -3.0), (0.4, 0.1, -2.95), (-0.35, -0.2, -2.97)]
+    return [Camera.look_at(eye, (0, 0, 0), (0, -1, 0), name=f"cam{k}", **INTRINSICS) for k, eye in enumerate(eyes[:n])]
+
+
+def grey_image(rendering):
+    return np.repeat(rendering["grey"][..., None], 3, axis=-1)
+
+
+class TwoViewScene:
+    """Exact renderings of ``surfaces`` by ``cams``, loaded into FrameBuffers (slot k = camera k)
+    and ViewPriors (prior = exact normal)."""
+
+    def __init__(self, surfaces, n_views=2):
+        self.cams = cameras(n_views)
+        self.renders = [render(c, surfaces, TEXTURE_FREQUENCY) for c in self.cams]
+        self.frame = FrameBuffers(HEIGHT, WIDTH, slots=n_views)
+        for k, r in enumerate(self.renders):
+            fill_frame(self.frame, k, r)
+        self.priors = ViewPriors([grey_image(r) for r in self.renders], [r["normal"] for r in self.renders])
+
+
+# -- twins ----------------------------------------------------------------------------------------
+
+
+def bilinear(image, x, y):
+    return map_coordinates(image, [y, x], order=1, mode="nearest")
+
+
+def project(K, X):
+    return np.stack([K[0, 0] * X[..., 0] / X[..., 2] + K[0, 2], K[1, 1] * X[..., 1] / X[..., 2] + K[1, 2]], -1)
+
+
+def confidence(depth_r, normal_r, dist_r, grey_r, depth_s, grey_s, ref: Camera, src: Camera, cfg):
+    """(c_geo, c_pho, conf), each (H, W), of the reference rendering against one source."""
+    h, w = depth_r.shape
+    ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
+    R_rs = src.R @ ref.R.T
+    t_rs = src.t - R_rs @ ref.t
+    X_r = ref.pixel_rays() * depth_r[..., None]
+    X_s = X_r @ R_rs.T + t_rs
+    with np.errstate(divide="ignore", invalid="ignore"):
+        p_s = project(src.K, X_s)
+        inside = (p_s[..., 0] >= 0) & (p_s[..., 0] <= src.width - 1)
+        inside &= (p_s[..., 1] >= 0) & (p_s[..., 1] <= src.height - 1)
+        ok = (depth_r > cfg.min_source_depth) & (X_s[..., 2] > cfg.min_source_depth) & inside
+        z_s = np.where(ok, bilinear(depth_s, np.where(ok, p_s[..., 0], 0), np.where(ok, p_s[..., 1], 0)), 0.0)
+        ok &= z_s > cfg.min_source_depth
+        X_back = (X_s * (z_s / X_s[..., 2])[..., None] - t_rs) @ R_rs  # R_sr = R_rs^T
+        ok &= X_back[..., 2] > cfg.min_source_depth
+        error = np.linalg.norm(project(ref.K, X_back) - np.stack([xs, ys], -1), axis=-1)
+    ok &= error <= cfg.max_reprojection_px
+    c_geo = np.where(ok, np.exp(-np.where(ok, error, 0.0)), 0.0)
+
+    c_pho = np.zeros((h, w))
+    r = cfg.patch_radius
+    offsets = [(dx, dy) for dy in range(-r, r + 1) for dx in range(-r, r + 1)]
+    K_r_inv = np.linalg.inv(ref.K)
+    for y, x in zip(*np.nonzero(c_geo > 0)):
+        if dist_r[y, x] <= 0 or not (r <= x < w - r and r <= y < h - r):
+            continue
+        q = normal_r[y, x] / dist_r[y, x]
+        Hm = src.K @ (R_rs - np.outer(t_rs, q)) @ K_r_inv
+        pts = np.array([[x + dx, y + dy, 1.0] for dx, dy in offsets]) @ Hm.T
+        if np.any(pts[:, 2] <= 0):
+            continue
+        px, py = pts[:, 0] / pts[:, 2], pts[:, 1] / pts[:, 2]
+        if np.any((px < 0) | (px > src.width - 1) | (py < 0) | (py > src.height - 1)):
+            continue
+        a = np.array([grey_r[y + dy, x + dx] for dx, dy in offsets])
+        b = bilinear(grey_s, px, py)
+        a, b = a - a.mean(), b - b.mean()
+        ncc = (a @ b) / math.sqrt((a @ a) * (b @ b) + cfg.ncc_eps)
+        c_pho[y, x] = min(max(ncc, 0.0), 1.0)
+    return c_geo, c_pho, c_geo * c_pho
+
+
+def propagate(depth, anchors, prior, camera: Camera, iterations, cfg):
+    """(depth, mask) after ``iterations`` of normal-guided propagation from ``anchors``."""
+    h, w = depth.shape
+    K_inv = np.linalg.inv(camera.K)
+    ys, xs = np.mgrid[0:h, 0:w]
+    rays = np.stack([xs, ys, np.ones_like(xs)], -1) @ K_inv.T
+    d = np.where(anchors, depth, 0.0)
+    m = anchors.copy()
+    for _ in range(iterations):
+        total = np.zeros((h, w))
+        count = np.zeros((h, w), int)
+        for dy, dx in [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dx, dy) != (0, 0)]:
+            u, v = xs + dx, ys + dy
+            inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+            uc, vc = np.clip(u, 0, w - 1), np.clip(v, 0, h - 1)
+            n_j = prior[vc, uc]
+            facing = np.einsum("hwk,hwk->hw", n_j, rays)
+            ray_j = np.stack([u, v, np.ones_like(u)], -1) @ K_inv.T
+            accept = inside & m[vc, uc]
+            accept &= np.abs(facing) >= cfg.grazing_cos * np.linalg.norm(rays, axis=-1)
+            accept &= np.einsum("hwk,hwk->hw", prior, n_j) >= cfg.normal_agreement_cos
+            with np.errstate(divide="ignore", invalid="ignore"):
+                proposal = d[vc, uc] * np.einsum("hwk,hwk->hw", n_j, ray_j) / facing
+            accept &= proposal > 0
+            total += np.where(accept, proposal, 0.0)
+            count += accept
+        d = np.where(anchors, d, np.where(count > 0, total / np.maximum(count, 1), 0.0))
+        m = anchors | (count > 0)
+    return d, m
+
+
+def depth_propagation_loss(depth, target, mask):
+    return np.abs(depth - target)[mask].sum() / max(mask.sum(), 1)
+
+
+def normal_edges(prior, cfg):
+    padded = np.pad(prior, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    across_x = np.einsum("hwk,hwk->hw", padded[1:-1, :-2], padded[1:-1, 2:])
+    across_y = np.einsum("hwk,hwk->hw", padded[:-2, 1:-1], padded[2:, 1:-1])
+    raw = (np.minimum(across_x, across_y) < math.cos(math.radians(cfg.normal_edge_deg)))
+    r = cfg.normal_edge_dilation
+    padded = np.pad(raw, r, mode="edge")
+    h, w = raw.shape
+    out = np.zeros_like(raw)
+    for dy in range(2 * r + 1):
+        for dx in range(2 * r + 1):
+            out |= padded[dy:dy + h, dx:dx + w]
+    return out
+
+
+def abnormal_edges(depth, alpha, normal_edge, cfg):
+    """(depth_edge, abnormal), (H, W) bool."""
+    valid = (alpha > cfg.min_alpha) & (depth > 0)
+    edge = np.zeros_like(valid)
+    h, w = depth.shape
+    for dy, dx in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        ys = np.clip(np.arange(h) + dy, 0, h - 1)
+        xs = np.clip(np.arange(w) + dx, 0, w - 1)
+        d_n, v_n = depth[ys][:, xs], valid[ys][:, xs]
+        edge |= valid & v_n & (np.abs(d_n - depth) > cfg.depth_relative_step * depth)
+    return edge, edge & ~normal_edge
+
+
+def sample_pairs(abnormal, depth, alpha, rng, cfg):
+    """(pair_i, pair_j, valid): (n, 2) pixel (x, y) and (n,) bool, drawing from ``rng`` exactly as
+    AbnormalEdges.sample_pairs does."""
+    listed = np.argwhere(abnormal)[:, ::-1]  # row-major (y, x) -> (x, y)
+    n = len(listed)
+    k = min(n, cfg.sample_count)
+    if k == 0:
+        return np.zeros((0, 2), int), np.zeros((0, 2), int), np.zeros(0, bool)
+    picks = np.arange(k) if n <= k else np.sort(rng.choice(n, size=k, replace=False))
+    side = 2 * cfg.partner_radius + 1
+    window = [(dx, dy) for dy in range(-cfg.partner_radius, cfg.partner_radius + 1)
+              for dx in range(-cfg.partner_radius, cfg.partner_radius + 1) if (dx, dy) != (0, 0)]
+    offsets = np.array(window)[rng.integers(0, side * side - 1, size=k)]
+    pi = listed[picks]
+    pj = pi + offsets
+    h, w = depth.shape
+    inside = (pj[:, 0] >= 0) & (pj[:, 0] < w) & (pj[:, 1] >= 0) & (pj[:, 1] < h)
+    pj = np.stack([np.clip(pj[:, 0], 0, w - 1), np.clip(pj[:, 1], 0, h - 1)], 1)
+    valid = inside & (alpha[pj[:, 1], pj[:, 0]] > cfg.min_alpha) & (depth[pj[:, 1], pj[:, 0]] > 0)
+    return pi, pj, valid
+
+
+def edge_smoothing_loss(depth, prior, camera: Camera, pair_i, pair_j, valid):
+    rays = camera.pixel_rays()
+    pi, pj = pair_i[valid], pair_j[valid]
+    a_i = rays[pi[:, 1], pi[:, 0]] * depth[pi[:, 1], pi[:, 0], None]
+    a_j = rays[pj[:, 1], pj[:, 0]] * depth[pj[:, 1], pj[:, 0], None]
+    terms = np.abs(np.einsum("nk,nk->n", prior[pi[:, 1], pi[:, 0]], a_j - a_i))
+    return terms.sum() / max(len(terms), 1)
+
+
+def normal_prior_loss(normal, alpha, prior, min_alpha):
+    length = np.linalg.norm(normal, axis=-1)
+    ok = (alpha > min_alpha) & (length > 1e-10)
+    diff = normal[ok] / length[ok, None] - prior[ok]
+    return np.abs(diff).sum() / (3 * max(ok.sum(), 1))
+
+
+def central_difference(evaluate, field, index, step):
+    """(f(x + h) - f(x - h)) / 2h for the field entry at ``index`` (a tuple; vector fields take a
+    trailing component)."""
+    *cell, comp = index if len(index) == 4 else (*index, None)
+    cell = tuple(cell)
+
+    def put(delta):
+        if comp is None:
+            field[cell] = base + delta
+        else:
+            vec = field[cell]
+            vec[comp] = base + delta
+            field[cell] = vec
+
+    base = field[cell] if comp is None else field[cell][comp]
+    put(step)
+    up = evaluate()
+    put(-step)
+    down = evaluate()
+    put(0.0)
+    return (up - down) / (2 * step)

@@ -1,0 +1,125 @@
+"""Normal-guided depth propagation and L_dp on analytic scenes, against the numpy twin in
+mvs_reference.py and central finite differences."""
+
+import numpy as np
+import pytest
+import taichi as ti
+from scipy.ndimage import binary_dilation
+
+from dpgs_ti import arch
+from dpgs_ti.config import PropagationConfig
+from dpgs_ti.mvs import DepthPropagation, ViewPriors, add_depth_propagation_loss
+from dpgs_ti.mvs.analytic import fill_frame
+import tests.mvs_reference as ref_impl
+from tests.mvs_reference import HEIGHT, SPHERE, TILTED_PLANE, WIDTH, TwoViewScene, grey_image
+
+CFG = PropagationConfig()
+
+
+@pytest.fixture(scope="module")
+def prop():
+    return DepthPropagation(HEIGHT, WIDTH, CFG)
+
+
+@pytest.fixture(scope="module")
+def anchors():
+    """An (H, W) int32 field for the anchor masks the tests set."""
+    return ti.field(ti.i32, shape=(HEIGHT, WIDTH))
+
+
+@pytest.fixture(scope="module")
+def plane():
+    return TwoViewScene(TILTED_PLANE, n_views=1)
+
+
+def sparse_anchors(step=12, phase=5):
+    grid = np.zeros((HEIGHT, WIDTH), bool)
+    grid[phase::step, phase::step] = True
+    return grid
+
+
+def test_propagation_on_a_plane_is_exact_and_grows_one_ring_per_iteration(prop, anchors, plane):
+    seeds = sparse_anchors()
+    anchors.from_numpy(seeds.astype(np.int32))
+    exact = plane.renders[0]["depth"]
+    assert (exact > 0).all()  # the plane fills the image
+    for t in (0, 1, 2, 3, 10):
+        out = prop.run(plane.frame, anchors, plane.priors, plane.cams[0], 0, iterations=t).to_numpy()
+        expected = binary_dilation(seeds, np.ones((3, 3), bool), iterations=t) if t else seeds
+        np.testing.assert_array_equal(out["mask"], expected, err_msg=f"iteration {t}")
+        relative = np.abs(out["depth"] - exact)[out["mask"]] / exact[out["mask"]]
+        assert relative.max() < 1e-4, f"iteration {t}: relative error {relative.max()}"
+    assert prop.n_masked[None] == expected.sum() and expected.all()  # 10 rings cover the 12 px grid
+
+
+def test_kernel_matches_twin_on_a_sphere_with_noisy_depth_and_prior(prop, anchors):
+    rng = np.random.default_rng(7)
+    scene = TwoViewScene(SPHERE, n_views=1)
+    r0 = scene.renders[0]
+    noisy = r0["normal"] + 0.15 * rng.standard_normal(r0["normal"].shape) * r0["alpha"][..., None]
+    noisy /= np.maximum(np.linalg.norm(noisy, axis=-1, keepdims=True), 1e-12)
+    noisy *= r0["alpha"][..., None]
+    priors = ViewPriors([grey_image(r0)], [noisy])
+    depth = r0["depth"] * (1 + 0.02 * rng.standard_normal(r0["depth"].shape))
+    fill_frame(scene.frame, 0, dict(r0, depth=depth))
+    seeds = (rng.random((HEIGHT, WIDTH)) < 0.03) & (r0["alpha"] > 0)
+    anchors.from_numpy(seeds.astype(np.int32))
+    out = prop.run(scene.frame, anchors, priors, scene.cams[0], 0).to_numpy()
+    d_twin, m_twin = ref_impl.propagate(depth, seeds, noisy, scene.cams[0], CFG.iterations, CFG)
+    np.testing.assert_array_equal(out["mask"], m_twin)
+    np.testing.assert_allclose(out["depth"], d_twin, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(out["depth"][seeds], depth[seeds])  # anchors keep their depth
+    # the rejections matter here: without them the region would differ
+    loose = PropagationConfig(grazing_cos=0.0, normal_agreement_cos=-1.0)
+    _, m_loose = ref_impl.propagate(depth, seeds, noisy, scene.cams[0], CFG.iterations, loose)
+    assert m_loose.sum() > m_twin.sum() > 5 * seeds.sum()
+
+
+def test_propagation_does_not_cross_a_crease_of_the_prior(prop, anchors, plane):
+    r0 = plane.renders[0]
+    prior = r0["normal"].copy()
+    tilt = np.radians(40.0)
+    rotation = np.array([[np.cos(tilt), 0, np.sin(tilt)], [0, 1, 0], [-np.sin(tilt), 0, np.cos(tilt)]])
+    prior[:, WIDTH // 2:] = prior[:, WIDTH // 2:] @ rotation.T  # the right half turns by 40 deg
+    priors = ViewPriors([grey_image(r0)], [prior])
+    seeds = np.zeros((HEIGHT, WIDTH), bool)
+    seeds[HEIGHT // 2, WIDTH // 2 - 3] = True
+    anchors.from_numpy(seeds.astype(np.int32))
+    out = prop.run(plane.frame, anchors, priors, plane.cams[0], 0).to_numpy()
+    assert out["mask"][:, : WIDTH // 2].sum() == 21 * 13  # the 21 x 21 square of 10 rings, cut at the crease
+    assert not out["mask"][:, WIDTH // 2:].any()
+
+
+def test_depth_propagation_loss_value_and_gradient(prop, anchors, plane):
+    rng = np.random.default_rng(3)
+    r0 = plane.renders[0]
+    seeds = sparse_anchors(step=6, phase=2)
+    anchors.from_numpy(seeds.astype(np.int32))
+    prop.run(plane.frame, anchors, plane.priors, plane.cams[0], 0, iterations=2)
+    target = prop.to_numpy()
+    rendered = r0["depth"] * (1 + 0.05 * rng.standard_normal(r0["depth"].shape))
+    fill_frame(plane.frame, 0, dict(r0, depth=rendered))
+    loss = ti.field(arch.settings().real, shape=(), needs_grad=True)
+    weight = 0.5
+
+    def evaluate():
+        loss[None] = 0.0
+        add_depth_propagation_loss(plane.frame, prop, loss, weight)
+        return loss[None]
+
+    try:
+        expected = weight * ref_impl.depth_propagation_loss(rendered, target["depth"], target["mask"])
+        assert abs(evaluate() - expected) < 1e-12 and expected > 1e-3
+        loss[None] = 0.0
+        with ti.ad.Tape(loss=loss):
+            add_depth_propagation_loss(plane.frame, prop, loss, weight)
+        grad = plane.frame.depth.grad.to_numpy()[0, :HEIGHT, :WIDTH]
+        grown = np.argwhere(target["mask"] & ~seeds)[:6]
+        outside = np.argwhere(~target["mask"])[:3]
+        for y, x in np.concatenate([grown, outside]):
+            fd = ref_impl.central_difference(evaluate, plane.frame.depth, (0, int(y), int(x)), 1e-6)
+            assert abs(grad[y, x] - fd) < 1e-7, (y, x, grad[y, x], fd)
+        assert np.abs(grad[target["mask"] & ~seeds]).min() > 0
+        assert (grad[~target["mask"]] == 0).all()
+    finally:
+        fill_frame(plane.frame, 0, r0)

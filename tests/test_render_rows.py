@@ -1,0 +1,138 @@
+"""The CPU row-lane blend (blend_rows.py) against the float64 reference and against the
+pixel-parallel blend (blend.py), plus its inline exponential."""
+
+import contextlib
+
+import numpy as np
+import pytest
+import taichi as ti
+
+from dpgs_ti.camera import Camera
+from dpgs_ti.config import RasterConfig
+from dpgs_ti.render import Renderer
+from dpgs_ti.render.blend_rows import fast_exp_func
+from tests.reference_render import render_ref
+from tests.test_render_forward import assert_matches_reference, odd_camera, random_gaussians, render
+
+LANES = 16
+
+
+@ti.kernel
+def exp_scalar_and_lanes(x: ti.types.ndarray(), scalar: ti.types.ndarray(), lanes: ti.types.ndarray()):
+    fast_exp = ti.static(fast_exp_func())
+    for i in range(x.shape[0] // LANES):
+        v = ti.Vector([x[i * LANES + j] for j in ti.static(range(LANES))])
+        e = fast_exp(v)
+        for j in ti.static(range(LANES)):
+            lanes[i * LANES + j] = e[j]
+            scalar[i * LANES + j] = fast_exp(x[i * LANES + j])
+
+
+def test_fast_exp_is_accurate_on_the_blend_range():
+    x = np.concatenate([np.linspace(-16.0, 0.0, 100_000), -np.log(np.arange(1, 257)), [0.0, -1e-12, -0.5 * np.log(2)]])
+    x = np.concatenate([x, np.zeros(-len(x) % LANES)])
+    scalar, lanes = np.empty_like(x), np.empty_like(x)
+    exp_scalar_and_lanes(x, scalar, lanes)
+    np.testing.assert_array_equal(scalar, lanes)
+    assert np.max(np.abs(scalar / np.exp(x) - 1.0)) < 4e-9
+    # below the clamp the result is e^-16, never a wrapped exponent
+    out = np.empty(LANES)
+    exp_scalar_and_lanes(np.full(LANES, -1e4), out, np.empty(LANES))
+    np.testing.assert_allclose(out, np.exp(-16.0), rtol=4e-9)
+
+
+@contextlib.contextmanager
+def blend_variant(renderer, variant):
+    """Switch the session renderer's blend kernels (a second Renderer would recompile the projection)."""
+    before = renderer.blend_variant
+    renderer.blend_variant = variant
+    try:
+        yield
+    finally:
+        renderer.blend_variant = before
+
+
+def grazing_flat_gaussians(rng, n):
+    """Flat, strongly anisotropic Gaussians at all tilts, opacities from invisible to saturated: the
+    row test and its margin decide for many thin ellipses."""
+    params = random_gaussians(rng, n, spread=0.5, log_scale=(-2.0, -0.7))
+    params["log_scale"][:, 2] = -9.0
+    params["opacity"] = rng.uniform(-7.0, 5.0, size=n)
+    return params
+
+
+def test_rows_blend_matches_reference_on_thin_tilted_gaussians(renderer, store):
+    assert renderer.blend_variant == "rows"  # the CPU default
+    rng = np.random.default_rng(21)
+    params = grazing_flat_gaussians(rng, 60)
+    cam = odd_camera(width=53, height=41)
+    out = render(renderer, store, params, cam, background=(0.3, 0.1, 0.2))
+    ref = render_ref(params, cam, renderer.cfg, background=(0.3, 0.1, 0.2))
+    assert ref["alpha"].max() > 0.9
+    assert_matches_reference(out, ref)
+
+
+def test_pixels_blend_matches_reference(renderer, store):
+    rng = np.random.default_rng(22)
+    params = random_gaussians(rng, 50)
+    cam = odd_camera()
+    with blend_variant(renderer, "pixels"):
+        out = render(renderer, store, params, cam, background=(0.2, 0.4, 0.6))
+    assert_matches_reference(out, render_ref(params, cam, renderer.cfg, background=(0.2, 0.4, 0.6)))
+
+
+@ti.kernel
+def weighted_outputs(loss: ti.template(), w: ti.types.ndarray(), color: ti.template(), alpha: ti.template(),
+                     normal: ti.template(), dist: ti.template(), depth: ti.template()):
+    for y, x in ti.ndrange(w.shape[0], w.shape[1]):
+        loss[None] += (w[y, x, 0] * color[0, y, x].sum() + w[y, x, 1] * alpha[0, y, x]
+                       + w[y, x, 2] * normal[0, y, x].sum() + w[y, x, 3] * dist[0, y, x] + w[y, x, 4] * depth[0, y, x])
+
+
+def parameter_gradients(renderer, store, cam, weights):
+    loss = ti.field(float, shape=(), needs_grad=True)
+    f = renderer.frames
+    with ti.ad.Tape(loss):
+        renderer.render(store, cam, 0, background=(0.1, 0.2, 0.3))
+        weighted_outputs(loss, weights, f.color, f.alpha, f.normal, f.dist, f.depth)
+    grads = {k: v.grad.to_numpy()[: store.count] for k, v in store.params.items()}
+    grads["absgrad2d"] = renderer.proj.absgrad2d.to_numpy()[0, : store.count]
+    return grads
+
+
+def test_rows_and_pixels_backwards_agree(renderer, store):
+    """Same gradients (every parameter kind, all channels, and the AbsGS statistic) from both blends,
+    on a scene with saturated pixels and thin Gaussians; the rows blend's exp differs by 2.5e-9."""
+    rng = np.random.default_rng(23)
+    params = grazing_flat_gaussians(rng, 40)
+    params["mean"] *= 0.5
+    store.set_params(**params)
+    cam = odd_camera()
+    weights = rng.normal(size=(cam.height, cam.width, 5))
+    rows = parameter_gradients(renderer, store, cam, weights)
+    with blend_variant(renderer, "pixels"):
+        pixels = parameter_gradients(renderer, store, cam, weights)
+    assert renderer.frames.final_T.to_numpy()[0, : cam.height, : cam.width].min() < 1e-3  # saturation exercised
+    for kind in rows:
+        scale = np.abs(pixels[kind]).max()
+        assert scale > 0, kind
+        np.testing.assert_allclose(rows[kind], pixels[kind], atol=1e-6 * scale, rtol=0, err_msg=kind)
+
+
+def test_unknown_blend_variant_is_refused():
+    with pytest.raises(ValueError, match="blend_variant"):
+        Renderer(16, 16, cfg=RasterConfig(blend_variant="simd"))
+
+
+def test_gaussian_spanning_many_tiles_is_skipped_by_rows_it_misses(renderer, store):
+    """A long thin diagonal streak: most of its listed tile rows miss it; the image still matches."""
+    cam = Camera(60.0, 60.0, 31.5, 23.5, 64, 48, np.eye(3), np.zeros(3))
+    angle = 0.6
+    c, s = np.cos(angle / 2), np.sin(angle / 2)
+    params = dict(mean=np.array([[0.0, 0.0, 2.0]]), quat=np.array([[c, 0.0, 0.0, s]]),
+                  log_scale=np.log([[1.5, 0.01, 0.01]]), opacity=np.array([2.0]), sh=np.zeros((1, 16, 3)))
+    out = render(renderer, store, params, cam)
+    ref = render_ref(params, cam, renderer.cfg)
+    covered = ref["alpha"] > 0
+    assert 100 < covered.sum() < 0.5 * covered.size
+    assert_matches_reference(out, ref)

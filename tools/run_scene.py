@@ -1,0 +1,93 @@
+"""Sparse-view surface reconstruction of one scene: photos in, mesh out.
+
+    python tools/run_scene.py                       # the built-in synthetic scene, views 22 25 28, quick preset
+    python tools/run_scene.py SCENE_DIR --views 22,25,28 --preset paper --out out/scan24
+    python tools/run_scene.py COLMAP_DIR --n-views 10 --init colmap
+
+Outputs (mesh.ply, gaussians.ply, metrics.json, previews/, loss_curve.png, config.json, checkpoint.npz)
+go to --out. Ctrl-C saves a checkpoint; --resume continues from it.
+"""
+
+import argparse
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def parse_views(text):
+    try:
+        return tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--views expects comma-separated integers, got {text!r}") from None
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scene", nargs="?", help="DTU-layout or COLMAP scene folder (default: built-in synthetic scene)")
+    p.add_argument("--views", type=parse_views, help="DTU view indices (default 22,25,28)")
+    p.add_argument("--n-views", type=int, help="COLMAP scenes: that many uniformly sampled views")
+    p.add_argument("--preset", default="quick", choices=["quick", "paper"])
+    p.add_argument("--iters", type=int, help="training iterations (every schedule scales with it)")
+    p.add_argument("--arch", default=None, help="auto|cpu|cuda|vulkan (default: DPGS_ARCH or auto)")
+    p.add_argument("--normals", help="normal-prior folder (default: the scene's normal/ folder)")
+    p.add_argument("--init", default="auto", help="colmap | random | auto | PATH.ply (world frame)")
+    p.add_argument("--dtu-gt", help="DTU SampleSet folder (Points/stl, ObsMask) for the evaluation")
+    p.add_argument("--out", default="out/run", help="output folder")
+    p.add_argument("--seed", type=int, help="random seed")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ablation = p.add_argument_group("ablations (the paper's Table 4)")
+    ablation.add_argument("--no-normal-loss", action="store_true", help="drop L_normal")
+    ablation.add_argument("--no-opacity-decay", action="store_true", help="drop the opacity decay")
+    ablation.add_argument("--no-dp", action="store_true", help="drop L_dp (confidence + propagation)")
+    ablation.add_argument("--no-ds", action="store_true", help="drop L_ds (abnormal depth-edge smoothing)")
+    args = p.parse_args(argv)
+
+    from dpgs_ti import arch
+    from dpgs_ti.config import resolve
+    from dpgs_ti.pipeline import Interrupted, RunOptions, run_scene
+
+    overrides = {}
+    if args.iters is not None:
+        if args.iters < 1:
+            p.error("--iters must be positive")
+        overrides["iterations"] = args.iters
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    loss = {}
+    if args.no_normal_loss:
+        loss["use_normal_prior"] = False
+    if args.no_dp:
+        loss["use_dp"] = False
+    if args.no_ds:
+        loss["use_ds"] = False
+    if loss:
+        overrides["loss"] = loss
+    if args.no_opacity_decay:
+        overrides["densify"] = {"opacity_decay": False}
+    cfg = resolve(args.preset, overrides)
+    arch.init(arch=args.arch)
+    opts = RunOptions(scene=args.scene, out_dir=args.out, views=args.views, n_views=args.n_views,
+                      normals=args.normals, init=args.init, dtu_gt=args.dtu_gt, resume=args.resume,
+                      progress=not args.no_progress)
+    try:
+        metrics = run_scene(opts, cfg)
+    except Interrupted as stop:
+        print(stop, file=sys.stderr)
+        return 130
+    except (FileNotFoundError, ValueError, IndexError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    ev = metrics["evaluation"]
+    print(f"done: {metrics['iterations']} iterations, {metrics['gaussians']} Gaussians, "
+          f"{metrics['timings']['train_s']:.0f} s training, peak memory {metrics['peak_memory_mb']:.0f} MB")
+    if ev:
+        print(f"DTU Chamfer ({ev['protocol']} culling): accuracy {ev['accuracy']:.3f} mm, completeness "
+              f"{ev['completeness']:.3f} mm, overall {ev['overall']:.3f} mm")
+    print(f"outputs in {opts.out_dir}: mesh.ply gaussians.ply metrics.json previews/ loss_curve.png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
