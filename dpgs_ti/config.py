@@ -37,7 +37,10 @@ class GaussianConfig:
     """Gaussian state."""
 
     sh_degree: int = 3  # maximum SH degree; PGSR uses 3 [method §2.7]
-    initial_capacity: int = 4096
+    # Store capacity at the start of training (our choice). Growing past it reallocates by doubling,
+    # which destroys the old field tree and so makes Taichi recompile every kernel once (about a
+    # minute on a cold compile cache): start large enough that densification rarely outgrows it.
+    initial_capacity: int = 1 << 18
 
 
 def as_dict(cfg) -> dict:
@@ -383,7 +386,7 @@ class SyntheticRigConfig:
     rows: int = 7  # 49 views on a 7x7 grid [data §5]
     columns: int = 7
     elevation_deg: tuple = (20.0, 56.0)  # elevation of the first and the last row [data §5: 20-60 deg]
-    azimuth_step_deg: float = 8.0  # so that views 22, 25, 28 are ~24 deg apart [data §5: 20-25 deg]
+    azimuth_step_deg: float = 8.0  # 22 -> 25 is 3 steps (24 deg), 25 -> 28 the next row [data §5: 20-25 deg]
     azimuth_centre_deg: float = -90.0  # the cap looks at the object from -y
     distance_mm: tuple = (500.0, 580.0)  # camera distance range from the scene centre [data §5: 500-700]
     aim_jitter_mm: float = 4.0  # each camera aims at the centre plus this much noise (no perfect symmetry)
@@ -403,6 +406,7 @@ class SyntheticRenderConfig:
     exposure_range: tuple = (0.9, 1.1)  # per-view gain drawn uniformly in this range ("exposure change")
     image_noise_sigma: float = 0.004  # additive Gaussian sensor noise (image in [0, 1]) before 8-bit rounding
     texture_octaves: int = 4  # solid value noise octaves (SIFT-friendly detail from 1/f down to 1/(8 f))
+    supersample: int = 2  # colour rendered at 2x2 samples per pixel and box-averaged (anti-aliased edges)
 
 
 @dataclass(frozen=True)

@@ -111,6 +111,21 @@ def find_dtu_ground_truth(opts: RunOptions, scene, folder: Path):
     return None
 
 
+def median_depth_error(trainer, scene) -> float | None:
+    """Median relative error |D - D_gt| / D_gt of the rendered depth over the ground-truth pixels
+    (inside the masks when there are masks) of every input view; None without ground truth."""
+    if any(v.depth_gt is None for v in scene.views):
+        return None
+    errors = []
+    for i, view in enumerate(scene.views):
+        out = trainer.render_view(i)
+        gt = view.depth_gt / scene.unit_scale
+        valid = gt > 0 if view.mask is None else (gt > 0) & view.mask
+        depth = np.where(out["alpha"] > 0.5, out["depth"], 0.0)
+        errors.append(np.abs(depth[valid] - gt[valid]) / gt[valid])
+    return float(np.median(np.concatenate(errors)))
+
+
 # -- stage 2: training with checkpoints -----------------------------------------------------------
 def _save(trainer, path: Path):
     from dpgs_ti.io.checkpoint import save_checkpoint
@@ -268,6 +283,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         _log(f"resumed from {checkpoint} at iteration {trainer.iteration}")
     (out_dir / "config.json").write_text(json.dumps(as_dict(cfg), indent=2, default=str))
 
+    depth_error_initial = median_depth_error(trainer, scene)
     t = time.perf_counter()
     start_iteration = trainer.iteration
     train_with_checkpoints(trainer, cfg, checkpoint, opts.progress)
@@ -304,6 +320,9 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         "final_losses": last.losses if last else None, "init": {"method": points.method, "requested": points.requested,
                                                                  "fallback_reason": points.fallback_reason,
                                                                  "points": len(points)},
+        "psnr_inputs": trainer.input_psnr(),
+        "depth_error_median": {"start": depth_error_initial, "final": median_depth_error(trainer, scene)},
+        "scale_mat_center": scene.unit_center.tolist(), "scale_mat_radius": scene.unit_scale,
         "normal_prior": scene.meta["prior_used"], "mesh": {"vertices": len(mesh.vertices), "faces": len(mesh.faces)},
         "evaluation": evaluation, "densify_events": trainer.history.densify_events,
         "config": as_dict(cfg),

@@ -101,9 +101,11 @@ class Trainer:
         self.extent = cameras_extent(self.cameras)
         self.rng = np.random.default_rng(cfg.seed)
 
-        self.store = GaussianStore(max(len(points_world), 1), sh_degree=cfg.gaussians.sh_degree)
+        capacity = max(cfg.gaussians.initial_capacity, 2 * len(points_world))
+        self.store = GaussianStore(capacity, sh_degree=cfg.gaussians.sh_degree)
         init_from_points(self.store, scene.to_unit(points_world), colors, cfg.init)
-        self.renderer = Renderer(height, width, slots=2, cfg=cfg.raster)
+        # buffers sized to the store up front: regrowing them would recompile every kernel
+        self.renderer = Renderer(height, width, slots=2, cfg=cfg.raster, capacity=self.store.capacity)
         self.frames = self.renderer.frames
         self.photometric = PhotometricLoss([v.image for v in scene.views], self.frames, cfg.loss)
         self.scale_loss = ScaleFlattening(cfg.loss)
@@ -212,6 +214,14 @@ class Trainer:
         self.renderer.render(self.store, self.cameras[view], slot,
                              sh_degree=active_sh_degree(self.iteration, self.cfg.optim, self.store.sh_degree))
         return self.frames.to_numpy(slot)
+
+    def input_psnr(self) -> list:
+        """PSNR (dB) of every training view rendered now against its photo."""
+        values = []
+        for v in range(self.n_views):
+            self.render_view(v)
+            values.append(self.photometric.psnr(v))
+        return values
 
     def diagnostics(self, view: int) -> dict:
         """Everything the previews show for ``view``: render, depth, normal and, when priors exist,

@@ -31,6 +31,9 @@ class FieldGroup:
                     builder.dense(axes, shape).place(f.grad)
                 setattr(self, name, f)
         self._tree = builder.finalize()
+        # Taichi checks new matrix fields at the next materialisation; one whose tree is destroyed
+        # before that check crashes it (a group replaced before any kernel ran). Materialise now.
+        ti.sync()
 
     def destroy(self):
         self._tree.destroy()

@@ -89,6 +89,8 @@ def colmap_points(scene: Scene, work_dir: Path | None = None,
     view_of = {name: view for name, view in zip(names, scene.views)}
 
     times = {}
+    # COLMAP logs every step at INFO; keep its warnings and errors only
+    pycolmap.logging.minloglevel = max(pycolmap.logging.minloglevel, 1)
     t0 = time.perf_counter()
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "PINHOLE"  # the DB camera must equal the reconstruction's [data §2.2]

@@ -89,8 +89,7 @@ def weighted_outputs(loss: ti.template(), w: ti.types.ndarray(), color: ti.templ
                        + w[y, x, 2] * normal[0, y, x].sum() + w[y, x, 3] * dist[0, y, x] + w[y, x, 4] * depth[0, y, x])
 
 
-def parameter_gradients(renderer, store, cam, weights):
-    loss = ti.field(float, shape=(), needs_grad=True)
+def parameter_gradients(renderer, store, cam, weights, loss):
     f = renderer.frames
     with ti.ad.Tape(loss):
         renderer.render(store, cam, 0, background=(0.1, 0.2, 0.3))
@@ -109,9 +108,10 @@ def test_rows_and_pixels_backwards_agree(renderer, store):
     store.set_params(**params)
     cam = odd_camera()
     weights = rng.normal(size=(cam.height, cam.width, 5))
-    rows = parameter_gradients(renderer, store, cam, weights)
+    loss = ti.field(float, shape=(), needs_grad=True)
+    rows = parameter_gradients(renderer, store, cam, weights, loss)
     with blend_variant(renderer, "pixels"):
-        pixels = parameter_gradients(renderer, store, cam, weights)
+        pixels = parameter_gradients(renderer, store, cam, weights, loss)
     assert renderer.frames.final_T.to_numpy()[0, : cam.height, : cam.width].min() < 1e-3  # saturation exercised
     for kind in rows:
         scale = np.abs(pixels[kind]).max()

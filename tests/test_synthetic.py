@@ -18,18 +18,19 @@ import pycolmap
 import pytest
 import scipy.io
 import trimesh
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import NORMAL_DEGRADE_LEVELS, SyntheticGroundTruthConfig, SyntheticRenderConfig, SyntheticTntConfig
 from scenes.synthetic import SCENES, make_scene
 from scenes.synthetic.catalogue import SceneGeometry, build_geometry
-from scenes.synthetic.degrade import degrade_normals, perturb_normals
+from scenes.synthetic.degrade import degrade_normals, depth_edges, perturb_normals
 from scenes.synthetic.groundtruth import count_views_seeing, sample_surface_grid
 from scenes.synthetic.raster import MeshBuffers, albedo_at_points, camera_row, render_view
 from scenes.synthetic.rig import dtu_cameras, dtu_intrinsics
 from scenes.synthetic.texture import Material
-from scenes.synthetic.views import lights_array
+from scenes.synthetic.views import lights_array, render_views
 from scenes.synthetic.write_dtu import bounding_sphere, write_dtu_scene
 from scenes.synthetic.write_tnt import tnt_name, write_tnt_scene
 from tests.synthetic_reference import (perturb_reference, ray_mesh_depth, read_ply_xyz, solid_albedo_reference)
@@ -67,7 +68,7 @@ def dtu_view(geometry, index=22, width=W, height=H):
 def render(geometry, camera, exposure=1.0):
     mesh = MeshBuffers.create(geometry.vertices, geometry.faces, geometry.face_object, geometry.material_rows)
     return render_view(mesh, camera_row(camera)[None], 0, camera.width, camera.height, lights_array(RENDER),
-                       RENDER.ambient, exposure, RENDER.texture_octaves)
+                       RENDER.ambient, exposure, RENDER.texture_octaves, RENDER.background)
 
 
 @pytest.fixture(scope="module")
@@ -173,6 +174,20 @@ def test_shading_matches_lambert_blinn_phong_reference():
         specular += intensity * rows[:, 5] * np.maximum(0, np.sum(n_world * half, axis=1)) ** rows[:, 6]
     want = 1.1 * (albedo * diffuse[:, None] + specular[:, None])
     np.testing.assert_allclose(r.color[valid], want, atol=2e-6)  # colour is stored as float32
+
+
+def test_supersampled_colour_is_the_box_average_aligned_with_the_pixel_grid():
+    geometry = primitives_geometry()
+    camera = dtu_view(geometry, width=120, height=90)
+    config = replace(RENDER, supersample=2, image_noise_sigma=0.0, exposure_range=(1.0, 1.0))
+    image = render_views(geometry, [camera], np.random.default_rng(0), config).images[0] / 255.0
+    fine = render(geometry, camera.scaled(0.5)).color.reshape(90, 2, 120, 2, 3).mean(axis=(1, 3))
+    np.testing.assert_allclose(image, np.clip(fine, 0, 1), atol=0.5 / 255 + 1e-6)
+    # Away from depth edges the anti-aliased image is the single-sample one (same pixel centres).
+    single = render(geometry, camera)
+    inner = ~ndimage.binary_dilation(depth_edges(single.depth), iterations=2)
+    difference = np.abs(image - np.clip(single.color, 0, 1))
+    assert difference[inner].mean() < 0.01 and difference[~inner].mean() > 2 * difference[inner].mean()
 
 
 # -- ground truth --------------------------------------------------------------------------------

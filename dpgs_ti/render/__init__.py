@@ -89,6 +89,7 @@ class Renderer:
         self._records = ti.Vector.field(RECORD_SIZE, arch.settings().real)
         builder.dense(ti.ij, (slots, capacity)).place(self._records)
         self._records_tree = builder.finalize()
+        ti.sync()  # materialise now: see fields.frame.FieldGroup._allocate
 
     def _isect_sum_buffer(self, n_isect: int):
         if self._isect_sums is None or self._isect_sums.shape[0] < n_isect:

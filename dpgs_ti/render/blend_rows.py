@@ -111,7 +111,8 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool):
 
     @ti.func
     def lane_alpha(rec, dx, dy):
-        """(alpha, G, power, keep) of a row's lanes; keep: the pair passes the 3DGS cut-offs."""
+        """(alpha, G, keep) of a row's lanes at offsets dx (vector), dy; keep: the pair passes the
+        3DGS cut-offs (power <= 0, power >= ln(1/255), alpha >= 1/255)."""
         power = -0.5 * (rec[R_A] * dx * dx + rec[R_C] * dy * dy) - rec[R_B] * dx * dy
         G = fast_exp(ti.min(power, 0.0))
         alpha = ti.min(cfg.alpha_max, rec[R_OPA] * G)
@@ -266,43 +267,46 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool):
                             dx = rec[R_MX] - lane_x
                             alpha, G, keep = lane_alpha(rec, dx, dy)
                             keep = keep & (k < walked)
-                            w = ti.select(keep, alpha * T, 0.0)
-                            q = g_col.transpose() @ ti.Vector([rec[R_COL], rec[R_COL + 1], rec[R_COL + 2]])
-                            if ti.static(geometry):
-                                q += g_nrm.transpose() @ ti.Vector([rec[R_NRM], rec[R_NRM + 1], rec[R_NRM + 2]])
-                                q += g_dst * rec[R_DST]
-                            F += w * q
-                            d_alpha = T * q - (S - F) / (1.0 - alpha)
-                            T = ti.select(keep, T * (1.0 - alpha), T)
-                            opa_G = rec[R_OPA] * G
-                            has_grad = keep
-                            if ti.static(cfg.mask_clamp_gradient):
-                                has_grad = keep & (opa_G <= cfg.alpha_max)
-                            d_alpha = ti.select(has_grad, d_alpha, 0.0)
-                            d_power = opa_G * d_alpha
-                            a, b, c = rec[R_A], rec[R_B], rec[R_C]
-                            d_mx = -d_power * (a * dx + b * dy)
-                            d_my = -d_power * (c * dy + b * dx)
-                            d_power_dx = d_power * dx
-                            out = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
-                            col_sums = g_col @ w
-                            for ch in ti.static(range(3)):
-                                out[G_COL + ch] = col_sums[ch]
-                            out[G_OPA] = (G * d_alpha).sum()
-                            out[G_MEAN] = d_mx.sum()
-                            out[G_MEAN + 1] = d_my.sum()
-                            # dy is the same for the whole row
-                            out[G_CONIC] = -0.5 * (d_power_dx * dx).sum()
-                            out[G_CONIC + 1] = -dy * d_power_dx.sum()
-                            out[G_CONIC + 2] = -0.5 * dy * dy * d_power.sum()
-                            out[G_ABS] = ti.abs(d_mx).sum()
-                            out[G_ABS + 1] = ti.abs(d_my).sum()
-                            if ti.static(geometry):
-                                nrm_sums = g_nrm @ w
+                            # the row test is conservative: no work where no lane passes the cut-offs
+                            if ti.select(keep, 1, 0).sum() > 0:
+                                w = ti.select(keep, alpha * T, 0.0)
+                                q = g_col.transpose() @ ti.Vector([rec[R_COL], rec[R_COL + 1], rec[R_COL + 2]])
+                                if ti.static(geometry):
+                                    q += g_nrm.transpose() @ ti.Vector([rec[R_NRM], rec[R_NRM + 1], rec[R_NRM + 2]])
+                                    q += g_dst * rec[R_DST]
+                                F += w * q
+                                d_alpha = T * q - (S - F) / (1.0 - alpha)
+                                T = ti.select(keep, T * (1.0 - alpha), T)
+                                opa_G = rec[R_OPA] * G
+                                has_grad = keep
+                                if ti.static(cfg.mask_clamp_gradient):
+                                    has_grad = keep & (opa_G <= cfg.alpha_max)
+                                d_alpha = ti.select(has_grad, d_alpha, 0.0)
+                                d_power = opa_G * d_alpha
+                                # a row's dy is shared by its lanes: every gradient of the pair's geometry
+                                # follows from three sums over the lanes, sum d_power dx^n (n = 0, 1, 2)
+                                d_power_dx = d_power * dx
+                                sum_dp, sum_dp_dx, sum_dp_dx2 = d_power.sum(), d_power_dx.sum(), (d_power_dx * dx).sum()
+                                a, b, c = rec[R_A], rec[R_B], rec[R_C]
+                                out = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
+                                col_sums = g_col @ w
                                 for ch in ti.static(range(3)):
-                                    out[G_NRM + ch] = nrm_sums[ch]
-                                out[G_DST] = (w * g_dst).sum()
-                            sums[k] = sums[k] + out  # this task owns sums[start:end]: no atomic
+                                    out[G_COL + ch] = col_sums[ch]
+                                # d_power = opa G d_alpha; opa >= e^-margin / 255 wherever the row test passes
+                                out[G_OPA] = sum_dp / rec[R_OPA]
+                                out[G_MEAN] = -(a * sum_dp_dx + b * dy * sum_dp)
+                                out[G_MEAN + 1] = -(c * dy * sum_dp + b * sum_dp_dx)
+                                out[G_CONIC] = -0.5 * sum_dp_dx2
+                                out[G_CONIC + 1] = -dy * sum_dp_dx
+                                out[G_CONIC + 2] = -0.5 * dy * dy * sum_dp
+                                out[G_ABS] = ti.abs(a * d_power_dx + (b * dy) * d_power).sum()
+                                out[G_ABS + 1] = ti.abs((c * dy) * d_power + b * d_power_dx).sum()
+                                if ti.static(geometry):
+                                    nrm_sums = g_nrm @ w
+                                    for ch in ti.static(range(3)):
+                                        out[G_NRM + ch] = nrm_sums[ch]
+                                    out[G_DST] = (w * g_dst).sum()
+                                sums[k] = sums[k] + out  # this task owns sums[start:end]: no atomic
 
     @ti.kernel
     def scatter_gradients(

@@ -7,7 +7,7 @@ buffers are ndarrays, so a new mesh or image size does not recompile):
                     test the pixel centres (i, j) with edge functions, perspective-correct z, and
                     ``atomic_min`` of the 64-bit key (float32 bits of z) << 32 | face id: the
                     z-buffer and the face id in one atomic (positive floats order like their bits;
-                    ties go to the lowest id). Needs 64-bit atomics (CPU and CUDA backends).
+                    ties go to the lowest id). Needs 64-bit atomics (tested on the CPU backend).
 2. ``surface_pass`` parallel over pixels: intersect the pixel ray with the winning triangle exactly
                     (Moller-Trumbore in camera space), which gives z-depth, barycentrics, the world
                     position and the camera-facing normal; then the Lambert + Blinn-Phong colour of

@@ -16,7 +16,7 @@ from dpgs_ti.camera import Camera
 from dpgs_ti.config import DEFAULT_NORMAL_LEVEL, NORMAL_DEGRADE_LEVELS, SyntheticRenderConfig
 from scenes.synthetic.catalogue import SceneGeometry
 from scenes.synthetic.degrade import degrade_normals
-from scenes.synthetic.raster import MeshBuffers, ViewRender, camera_row, render_view
+from scenes.synthetic.raster import MeshBuffers, camera_row, render_view
 
 
 @dataclass
@@ -48,18 +48,30 @@ def lights_array(config: SyntheticRenderConfig) -> np.ndarray:
 
 def render_views(geometry: SceneGeometry, cameras: list[Camera], rng: np.random.Generator,
                  config: SyntheticRenderConfig = SyntheticRenderConfig()) -> RenderedViews:
-    """Render all cameras (same size) of a scene: one compiled kernel set for every view."""
+    """Render all cameras (same size) of a scene: one compiled kernel set for every view.
+
+    Depth, normals and face ids are those of the pixel centres; the colour is the box average of
+    config.supersample^2 samples per pixel (a render of the camera scaled up by that factor).
+    """
+    if config.supersample < 1:
+        raise ValueError(f"supersample must be at least 1, got {config.supersample}")
     start = time.perf_counter()
     mesh = MeshBuffers.create(geometry.vertices, geometry.faces, geometry.face_object, geometry.material_rows)
     rows = np.stack([camera_row(c) for c in cameras])
+    fine = [c.scaled(1.0 / config.supersample) for c in cameras]
+    fine_rows = np.stack([camera_row(c) for c in fine])
     exposures = rng.uniform(*config.exposure_range, size=len(cameras))
     lights = lights_array(config)
     renders, images = [], []
     for view, camera in enumerate(cameras):
-        r = render_view(mesh, rows, view, camera.width, camera.height, lights, config.ambient,
-                        float(exposures[view]), config.texture_octaves, config.background)
-        noise = rng.standard_normal(r.color.shape, dtype=np.float32) * np.float32(config.image_noise_sigma)
-        images.append(np.clip((r.color + noise) * 255.0 + 0.5, 0, 255).astype(np.uint8))  # round to 8 bit
+        shade = (lights, config.ambient, float(exposures[view]), config.texture_octaves, config.background)
+        r = render_view(mesh, rows, view, camera.width, camera.height, *shade)
+        color = r.color
+        if config.supersample > 1:
+            color = render_view(mesh, fine_rows, view, fine[view].width, fine[view].height, *shade).color
+            color = cv2.resize(color, (camera.width, camera.height), interpolation=cv2.INTER_AREA)
+        noise = rng.standard_normal(color.shape, dtype=np.float32) * np.float32(config.image_noise_sigma)
+        images.append(np.clip((color + noise) * 255.0 + 0.5, 0, 255).astype(np.uint8))  # round to 8 bit
         # Keep what the writers need, in float32 (49 full views at 800x600 stay under 0.5 GB).
         renders.append(replace(r, color=None, barycentrics=None, depth=r.depth.astype(np.float32),
                                normal=r.normal.astype(np.float32)))

@@ -24,7 +24,6 @@ import time
 from dataclasses import asdict
 from pathlib import Path
 
-import cv2
 import numpy as np
 import scipy.io
 import trimesh
@@ -98,7 +97,7 @@ def write_dtu_scene(name: str, out_dir, width: int = 800, height: int = 600, see
     for index, (camera, r, image) in enumerate(zip(cameras, views.renders, views.images)):
         write_image(folder / "image" / f"{index:06d}.png", image)
         in_mask = (r.face_id >= 0) & (geometry.face_object[np.maximum(r.face_id, 0)] > 0)
-        cv2.imwrite(str(folder / "mask" / f"{index:03d}.png"), np.repeat(in_mask[..., None], 3, axis=2).astype(np.uint8) * 255)
+        write_image(folder / "mask" / f"{index:03d}.png", np.repeat(in_mask[..., None], 3, axis=2).astype(np.uint8) * 255)
         world_mat = np.eye(4)
         world_mat[:3] = camera.P
         camera_mat = np.eye(4)
@@ -133,7 +132,8 @@ def write_dtu_scene(name: str, out_dir, width: int = 800, height: int = 600, see
     timing["total"] = time.perf_counter() - start
 
     description = {
-        "scan": scan, "name": name, "description": SCENES[name].description, "kind": "dtu", "units": "mm",
+        "scan": scan, "name": name, "description": SCENES[name].description,
+        "stresses": SCENES[name].stresses, "kind": "dtu", "units": "mm",
         "width": width, "height": height, "seed": seed, "num_views": len(cameras),
         "view_sets": {"small_overlap": list(truth.small_overlap), "large_overlap": list(truth.large_overlap)},
         "bounding_sphere": {"centre": centre.tolist(), "radius": radius},

@@ -155,7 +155,8 @@ def write_tnt_scene(name: str, out_dir, width: int = 800, height: int = 600, see
     timing["total"] = time.perf_counter() - start
 
     description = {
-        "name": name, "tnt_name": stem, "description": SCENES[name].description, "kind": "tnt",
+        "name": name, "tnt_name": stem, "description": SCENES[name].description,
+        "stresses": SCENES[name].stresses, "kind": "tnt",
         "units": "colmap", "gt_units": "m", "colmap_to_gt_scale": float(scale), "tau": rig.tau_m,
         "width": width, "height": height, "seed": seed, "num_views": len(cameras),
         "files": {"images": "images/", "colmap_model": "sparse/0/", "depth": "depth/ (COLMAP units)",

@@ -1,0 +1,157 @@
+"""The training loop on a tiny synthetic scene: it learns, it resumes exactly, its switches work,
+and run_scene writes outputs that load again.
+
+Few Trainers are built on purpose: each new set of fields compiles every kernel again.
+"""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from dpgs_ti.config import resolve
+
+WIDTH, HEIGHT = 64, 48
+ITERATIONS = 100
+PSNR_MIN_DB = 20.0  # stated target on the input views after 100 iterations at 64x48
+DEPTH_ERROR_FRACTION = 0.5  # the median relative depth error must at least halve
+
+
+def tiny_config(**overrides):
+    base = {"iterations": ITERATIONS, "resolution": (WIDTH, HEIGHT), "gaussians": {"initial_capacity": 2048}}
+    base.update(overrides)
+    return resolve("quick", base)
+
+
+@pytest.fixture(scope="module")
+def tiny_scene(tmp_path_factory):
+    from scenes.init_points import InitialPoints, ply_points, write_ply
+    from scenes.load import load_scene
+    from scenes.synthetic import make_scene
+
+    root = tmp_path_factory.mktemp("scene")
+    folder = make_scene("textured_object", root, width=WIDTH, height=HEIGHT, seed=0)
+    points = ply_points(folder / "points_gt.ply")
+    pick = np.random.default_rng(0).choice(len(points), size=400, replace=False)
+    init = InitialPoints(points.xyz[pick], np.clip(points.rgb[pick], 0, 1), "ply", "ply")
+    init_path = write_ply(root / "init.ply", init)
+    return folder, load_scene(folder, views=[22, 25, 28], normals="normal"), init, init_path
+
+
+@pytest.fixture(scope="module")
+def finished_run(tiny_scene, tmp_path_factory):
+    from dpgs_ti.pipeline import RunOptions, run_scene
+
+    folder, _, _, init_path = tiny_scene
+    out = tmp_path_factory.mktemp("run")
+    metrics = run_scene(RunOptions(scene=str(folder), out_dir=str(out), init=str(init_path), progress=False),
+                        tiny_config())
+    return out, metrics
+
+
+def test_training_learns_colour_and_depth(finished_run):
+    _, metrics = finished_run
+    assert set(metrics["final_losses"]) >= {"rgb", "scale", "normal", "dp", "ds"}  # every term ran by the end
+    assert min(metrics["psnr_inputs"]) > PSNR_MIN_DB, metrics["psnr_inputs"]
+    depth = metrics["depth_error_median"]
+    assert depth["final"] < DEPTH_ERROR_FRACTION * depth["start"], depth
+
+
+def test_run_scene_writes_outputs_that_load(finished_run):
+    from dpgs_ti.io.checkpoint import read_meta
+    from dpgs_ti.io.ply import read_gaussians_ply
+
+    out, metrics = finished_run
+    for name in ("mesh.ply", "gaussians.ply", "metrics.json", "config.json", "loss_curve.png", "checkpoint.npz"):
+        assert (out / name).is_file(), name
+    assert len(list((out / "previews").glob("view_*.png"))) == 3
+    loaded = json.loads((out / "metrics.json").read_text())
+    assert loaded["iterations"] == ITERATIONS and loaded["gaussians"] == metrics["gaussians"]
+    assert loaded["init"]["method"] == "ply"
+    assert loaded["evaluation"]["protocol"] == "fatesgs" and loaded["evaluation"]["overall"] > 0
+    gaussians = read_gaussians_ply(out / "gaussians.ply")
+    assert len(gaussians["mean"]) == metrics["gaussians"]
+    # world frame: the Gaussians sit inside the scene's bounding sphere, in millimetres
+    centre = np.median(gaussians["mean"], axis=0)
+    assert np.linalg.norm(centre - np.array(loaded["scale_mat_center"])) < loaded["scale_mat_radius"]
+    mesh = trimesh.load(out / "mesh.ply")
+    assert len(mesh.faces) > 0
+    assert np.linalg.norm(mesh.vertices.mean(axis=0) - np.array(loaded["scale_mat_center"])) < loaded["scale_mat_radius"]
+    assert read_meta(out / "checkpoint.npz")["iteration"] == ITERATIONS
+
+
+@pytest.fixture(scope="module")
+def trainer(tiny_scene):
+    from dpgs_ti.train import Trainer
+
+    _, scene, init, _ = tiny_scene
+    # every term from the first iteration, so that a few steps exercise all of them
+    return Trainer(scene, init.xyz, init.rgb, tiny_config(iterations=40, loss={"dp_from_iter": 1, "ds_from_iter": 1}))
+
+
+def test_resumed_run_ends_with_the_same_gaussians(trainer, tmp_path):
+    from dpgs_ti.io.checkpoint import load_checkpoint, save_checkpoint
+
+    for _ in range(20):
+        trainer.step()
+    path = tmp_path / "checkpoint.npz"
+    save_checkpoint(path, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, trainer.state_extra())
+    for _ in range(20):
+        trainer.step()
+    straight = trainer.store.get_params()
+    assert trainer.history.densify_events  # densification ran in the second half, so it is covered too
+    state = load_checkpoint(path, trainer.store)
+    trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
+    assert trainer.iteration == 20 and len(trainer.history.records) == 20
+    for _ in range(20):
+        trainer.step()
+    resumed = trainer.store.get_params()
+    assert len(resumed["mean"]) == len(straight["mean"])
+    for key in straight:
+        np.testing.assert_allclose(resumed[key], straight[key], rtol=1e-7, atol=1e-9, err_msg=key)
+
+
+@pytest.mark.parametrize("switch,term", [("use_dp", "dp"), ("use_ds", "ds"), ("use_normal_prior", "normal")])
+def test_ablation_switches_remove_their_loss_term(trainer, switch, term):
+    full = trainer.cfg
+    try:
+        trainer.cfg = dataclasses.replace(full, loss=dataclasses.replace(full.loss, **{switch: False}))
+        record = trainer.step()
+    finally:
+        trainer.cfg = full
+    assert term not in record.losses
+    assert {"dp", "ds", "normal"} - {term} <= set(record.losses)
+    parts = sum(v for k, v in record.losses.items() if k not in ("total", "psnr"))
+    assert record.losses["total"] == pytest.approx(parts, rel=1e-9)
+
+
+def test_opacity_decay_switch_changes_the_update(trainer, tmp_path):
+    from dpgs_ti.io.checkpoint import load_checkpoint, save_checkpoint
+
+    path = tmp_path / "before.npz"
+    save_checkpoint(path, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, trainer.state_extra())
+    full = trainer.cfg
+    results = {}
+    for decay in (True, False):
+        state = load_checkpoint(path, trainer.store)
+        trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
+        trainer.cfg = dataclasses.replace(full, densify=dataclasses.replace(
+            full.densify, opacity_decay=decay, opacity_decay_from_iter=0, from_iter=10**6))
+        trainer.step()
+        results[decay] = 1 / (1 + np.exp(-trainer.store.get_params()["opacity"]))
+    trainer.cfg = full
+    # same gradients and Adam step; the decayed run lost exactly a factor ~0.995 before the step
+    assert np.all(results[True] < results[False])
+
+
+def test_bad_scene_inputs_fail_before_any_work(tmp_path, tiny_scene):
+    from dpgs_ti.pipeline import RunOptions, run_scene
+
+    with pytest.raises(FileNotFoundError, match="does_not_exist"):
+        run_scene(RunOptions(scene=str(tmp_path / "does_not_exist"), out_dir=str(tmp_path / "o1")), tiny_config())
+    folder = tiny_scene[0]
+    with pytest.raises(ValueError, match="at least 2"):
+        run_scene(RunOptions(scene=str(folder), views=(22,), out_dir=str(tmp_path / "o2")), tiny_config())
+    assert not (tmp_path / "o2" / "checkpoint.npz").exists()
