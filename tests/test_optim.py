@@ -140,15 +140,12 @@ def test_quick_preset_is_the_paper_schedule_scaled_by_one_fifth():
         if kind == "iterations":
             assert q == max(round(p / 5), 1 if p > 0 else 0), name
             scaled += 1
-        elif kind == "per_iteration_rate":  # the same total decay over the run
-            assert q ** quick.iterations == pytest.approx(p ** paper.iterations, rel=1e-12), name
-            scaled += 1
         elif name != "resolution":
             assert q == p, name
     assert scaled >= 12
     assert (quick.densify.from_iter, quick.densify.interval, quick.densify.until_iter) == (100, 20, 2000)
     assert (quick.optim.position_lr_max_steps, quick.loss.dp_from_iter, quick.densify.opacity_decay_factor) == (
-        2000, 460, pytest.approx(0.995**5))
+        2000, 460, 0.995)  # the decay factor is a rate, kept as published
 
 
 def test_paper_preset_values_and_overrides():

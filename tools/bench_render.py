@@ -144,6 +144,9 @@ class VariantTimer:
         self.forward()
         self.first_forward = time.perf_counter() - t0
         self.first_backward = self.backward_time()
+        # one more untimed pass: the first run after compiling measured 2-6x slower than the rest
+        self.forward()
+        self.backward_time()
 
     def run(self):
         t0 = time.perf_counter()
