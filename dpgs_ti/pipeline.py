@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import resource
 import signal
@@ -38,7 +39,9 @@ class RunOptions:
     views: tuple | None = None  # DTU view indices; default (22, 25, 28) for DTU-layout scenes
     n_views: int | None = None  # COLMAP: that many uniformly sampled views
     normals: str | None = None  # normal-prior folder; default: the scene's own normal/ folder
-    init: str = "auto"  # colmap | random | auto | path to a PLY (world frame)
+    # colmap-dense (PatchMatch fusion) | colmap (sparse SIFT) | random | auto | a PLY (world frame);
+    # None = colmap-dense for a user's scene, auto (sparse SIFT) for the built-in default scene
+    init: str | None = None
     dtu_gt: str | None = None  # SampleSet-layout ground truth; default: the scene folder if it has it
     resume: bool = False
     progress: bool = True
@@ -94,8 +97,19 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
         if (downscale > 1 or normals) else probe
     if len(scene.views) < 2:
         raise ValueError(f"scene {folder}: {len(scene.views)} view(s) selected; DP-GS needs at least 2")
-    scene.meta["prior_used"] = prior or "none"
+    dense = None
+    if normals is None or opts.init == "colmap-dense":
+        # no prior files: PatchMatch stereo on the photos gives the normal prior (and the dense cloud)
+        from dpgs_ti.mvs.fusion import dense_reconstruction
+
+        _log(f"PatchMatch stereo on the {len(scene.views)} views (normal prior / dense initialisation)")
+        dense = dense_reconstruction(scene, out_dir / "patchmatch")
+        if normals is None:
+            normals, prior = dense["normal_folder"], "patchmatch"
+            scene = load_scene(folder, views=views, n_views=opts.n_views, downscale=downscale, normals=normals)
+    scene.meta["prior_used"] = prior
     scene.meta["training_downscale"] = downscale
+    scene.meta["patchmatch"] = None if dense is None else {"ply": str(dense["ply"]), **dense["stats"]}
     return scene, folder
 
 
@@ -258,6 +272,8 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     checkpoint = out_dir / "checkpoint.npz"
     if opts.resume and not checkpoint.exists():
         raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint}")
+    if opts.init is None:
+        opts = dataclasses.replace(opts, init="auto" if opts.scene is None else "colmap-dense")
     timings = {}
     t = time.perf_counter()
     scene, folder = prepare_scene(opts, cfg, out_dir)
@@ -269,7 +285,11 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
          f"arch {settings.arch}")
 
     t = time.perf_counter()
-    points = initial_points(scene, opts.init, work_dir=out_dir / "init")
+    if opts.init == "colmap-dense":
+        points = initial_points(scene, scene.meta["patchmatch"]["ply"])
+        points.method = points.requested = "colmap-dense"
+    else:
+        points = initial_points(scene, opts.init, work_dir=out_dir / "init")
     timings["init_s"] = time.perf_counter() - t
     _log(f"initial points: {len(points)} from {points.method}"
          + (f" (fell back: {points.fallback_reason})" if points.fallback_reason else ""))

@@ -244,3 +244,16 @@ def test_priors_refuse_bad_normals_and_missing_priors(plane):
 
     with pytest.raises(ValueError, match="views cam0 have no normal prior"):
         ViewPriors.from_views([View(camera=plane.cams[0], image=image.astype(np.float32), name="cam0")])
+
+
+def test_prior_pixels_with_zero_confidence_carry_no_prior():
+    from scenes.scene import View
+
+    cam = Camera(20.0, 20.0, 3.5, 2.5, 8, 6, np.eye(3), np.zeros(3))
+    normal = np.broadcast_to(np.array([0.0, 0.0, -1.0], np.float32), (6, 8, 3)).copy()
+    confidence = np.ones((6, 8), np.float32)
+    confidence[2:4, 1:5] = 0.0
+    views = [View(cam, np.full((6, 8, 3), 0.5, np.float32), normal_prior=normal, normal_prior_confidence=confidence)]
+    stored = ViewPriors.from_views(views).normal.to_numpy()[0]
+    np.testing.assert_array_equal(stored[2:4, 1:5], 0.0)
+    np.testing.assert_array_equal(stored[confidence > 0], normal[confidence > 0])

@@ -30,8 +30,11 @@ def main(argv=None):
     p.add_argument("--preset", default="quick", choices=["quick", "paper"])
     p.add_argument("--iters", type=int, help="training iterations (every schedule scales with it)")
     p.add_argument("--arch", default=None, help="auto|cpu|cuda|vulkan (default: DPGS_ARCH or auto)")
-    p.add_argument("--normals", help="normal-prior folder (default: the scene's normal/ folder)")
-    p.add_argument("--init", default="auto", help="colmap | random | auto | PATH.ply (world frame)")
+    p.add_argument("--normals", help="normal-prior folder (default: the scene's normal/ folder, else "
+                                     "PatchMatch normals from the photos)")
+    p.add_argument("--init", default=None,
+                   help="colmap-dense (PatchMatch fusion; default for a given scene) | colmap (sparse SIFT; "
+                        "default for the built-in scene) | random | auto (colmap, else random, loudly) | PATH.ply")
     p.add_argument("--dtu-gt", help="DTU SampleSet folder (Points/stl, ObsMask) for the evaluation")
     p.add_argument("--out", default="out/run", help="output folder")
     p.add_argument("--seed", type=int, help="random seed")

@@ -1,5 +1,6 @@
 """Multi-view geometry stages of DP-GS: depth confidence, normal-guided propagation, abnormal
-depth edges, and the losses L_dp, L_ds, L_normal built on them."""
+depth edges, and the losses L_dp, L_ds, L_normal built on them; PatchMatch stereo and fusion for a
+dense initialisation and a normal prior (dpgs_ti.mvs.patchmatch, dpgs_ti.mvs.fusion)."""
 
 from dpgs_ti.mvs.confidence import ConfidenceMap
 from dpgs_ti.mvs.edges import AbnormalEdges

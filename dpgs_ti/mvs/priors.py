@@ -60,8 +60,10 @@ class ViewPriors:
         missing = [v.name or str(v.index) for v in views if v.normal_prior is None]
         if missing:
             raise ValueError(f"views {', '.join(missing)} have no normal prior")
-        return ViewPriors([v.image for v in views], [v.normal_prior for v in views],
-                          [f"view {v.name or v.index}" for v in views])
+        # a pixel whose prior has confidence 0 has no prior (the zero vector marks that)
+        normals = [v.normal_prior if v.normal_prior_confidence is None else
+                   np.where(v.normal_prior_confidence[..., None] > 0, v.normal_prior, 0.0) for v in views]
+        return ViewPriors([v.image for v in views], normals, [f"view {v.name or v.index}" for v in views])
 
 
 def check_view(stage: str, camera, view: int, priors: ViewPriors, frame=None, slot: int | None = None):
