@@ -127,7 +127,8 @@ def find_dtu_ground_truth(opts: RunOptions, scene, folder: Path):
 
 def median_depth_error(trainer, scene) -> float | None:
     """Median relative error |D - D_gt| / D_gt of the rendered depth over the ground-truth pixels
-    (inside the masks when there are masks) of every input view; None without ground truth."""
+    (inside the masks when there are masks) of every input view, a pixel with alpha <= 0.5
+    counting as depth 0 (error 1); None without ground truth."""
     if any(v.depth_gt is None for v in scene.views):
         return None
     errors = []

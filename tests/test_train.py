@@ -16,7 +16,8 @@ from dpgs_ti.config import resolve
 WIDTH, HEIGHT = 64, 48
 ITERATIONS = 100
 PSNR_MIN_DB = 20.0  # stated target on the input views after 100 iterations at 64x48
-DEPTH_ERROR_FRACTION = 0.5  # the median relative depth error must at least halve
+DEPTH_ERROR_FRACTION = 0.5  # the median relative depth error must at least halve ...
+DEPTH_ERROR_MAX = 0.02  # ... and end below 2 % (a pixel footprint is ~0.8 % of the depth at 64x48)
 
 
 def tiny_config(**overrides):
@@ -57,6 +58,7 @@ def test_training_learns_colour_and_depth(finished_run):
     assert min(metrics["psnr_inputs"]) > PSNR_MIN_DB, metrics["psnr_inputs"]
     depth = metrics["depth_error_median"]
     assert depth["final"] < DEPTH_ERROR_FRACTION * depth["start"], depth
+    assert depth["final"] < DEPTH_ERROR_MAX, depth
 
 
 def test_run_scene_writes_outputs_that_load(finished_run):

@@ -10,8 +10,6 @@ all threads is reported: on a shared machine it shows the work when other load i
 
 import argparse
 import json
-import statistics
-import time
 
 import numpy as np
 
@@ -44,28 +42,10 @@ def build_scene(width, height):
     return ref, src, [render(c, surfaces, frequency) for c in (ref, src)]
 
 
-def timed(fn, runs):
-    """(median wall ms, median process CPU ms -- all threads, robust to other load --, compile ms)."""
-    import taichi as ti
-
-    start = time.perf_counter()
-    fn()
-    ti.sync()
-    first = time.perf_counter() - start
-    wall, cpu = [], []
-    for _ in range(runs):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        fn()
-        ti.sync()
-        wall.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - start_cpu)
-    median = statistics.median(wall)
-    return 1e3 * median, 1e3 * statistics.median(cpu), 1e3 * max(first - median, 0.0)
-
-
 def main():
     args = parse_args()
     from dpgs_ti import arch
+    from dpgs_ti.benchmarking import timed
 
     settings = arch.init(arch=args.arch, dtype=args.dtype)
     import taichi as ti
@@ -104,7 +84,8 @@ def main():
               "edges_lds": edges_and_lds}
     results = {}
     for name, fn in stages.items():
-        results[f"{name}_ms"], results[f"{name}_cpu_ms"], results[f"{name}_compile_ms"] = timed(fn, args.runs)
+        results[f"{name}_ms"], results[f"{name}_cpu_ms"], results[f"{name}_compile_ms"] = (
+            1e3 * t for t in timed(fn, args.runs))
     results["total_ms"] = sum(results[f"{name}_ms"] for name in stages)
     results["total_cpu_ms"] = sum(results[f"{name}_cpu_ms"] for name in stages)
 

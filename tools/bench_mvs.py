@@ -11,8 +11,6 @@ the last run is reported against the exact maps.
 
 import argparse
 import json
-import statistics
-import time
 
 import numpy as np
 
@@ -46,28 +44,10 @@ def build_scene(width, height):
     return cams, [render(c, surfaces, frequency) for c in cams]
 
 
-def timed(fn, runs):
-    """(median wall s, median process CPU s -- all threads --, compile s)."""
-    import taichi as ti
-
-    start = time.perf_counter()
-    fn()
-    ti.sync()
-    first = time.perf_counter() - start
-    wall, cpu = [], []
-    for _ in range(runs):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        fn()
-        ti.sync()
-        wall.append(time.perf_counter() - start)
-        cpu.append(time.process_time() - start_cpu)
-    median = statistics.median(wall)
-    return median, statistics.median(cpu), max(first - median, 0.0)
-
-
 def main():
     args = parse_args()
     from dpgs_ti import arch
+    from dpgs_ti.benchmarking import timed
 
     settings = arch.init(arch=args.arch, dtype=args.dtype)
     from dpgs_ti.config import PatchMatchConfig
