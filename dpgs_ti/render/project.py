@@ -65,6 +65,15 @@ def quat_to_rotmat(q):
     )
 
 
+@ti.func
+def rotate(R, v):
+    """R @ v written out: Taichi's reverse pass of the generic matrix-vector product reads its
+    accumulator before storing it (harmless, but it floods the log with warnings)."""
+    return ti.Vector([R[0, 0] * v[0] + R[0, 1] * v[1] + R[0, 2] * v[2],
+                      R[1, 0] * v[0] + R[1, 1] * v[1] + R[1, 2] * v[2],
+                      R[2, 0] * v[0] + R[2, 1] * v[1] + R[2, 2] * v[2]])
+
+
 @functools.cache
 def projection_kernel(cfg: RasterConfig, n_sh: int):
     """The projection kernel for one rasterizer config and SH size (compiled once per process)."""
@@ -106,7 +115,7 @@ def projection_kernel(cfg: RasterConfig, n_sh: int):
             tiles_x = (width + tile - 1) // tile
             tiles_y = (height + tile - 1) // tile
             mu = mean[i]
-            pc = R @ mu + t
+            pc = rotate(R, mu) + t
             if pc[2] > near and pc[2] < far:
                 q = quat[i]
                 q = q / q.norm()
@@ -158,7 +167,7 @@ def projection_kernel(cfg: RasterConfig, n_sh: int):
                 nw = ti.select(axis == 0, ti.Vector([Rg[0, 0], Rg[1, 0], Rg[2, 0]]),
                                ti.select(axis == 1, ti.Vector([Rg[0, 1], Rg[1, 1], Rg[2, 1]]),
                                          ti.Vector([Rg[0, 2], Rg[1, 2], Rg[2, 2]])))
-                nc = R @ nw
+                nc = rotate(R, nw)
                 nc *= ti.select(nc.dot(pc) > 0.0, -1.0, 1.0)
                 p_normal[slot, i] = nc
                 p_dist[slot, i] = -nc.dot(pc)
