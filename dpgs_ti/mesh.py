@@ -189,7 +189,7 @@ def fuse_tsdf(depths, cameras, colors=None, masks=None, cfg: TSDFConfig = TSDFCo
         raise ValueError(f"fuse_tsdf: the truncation bands span {lattice_shape} bricks of {B}^3 voxels; "
                          f"lower depth_trunc or use masks (max_voxels={cfg.max_voxels})")
     occupied = ti.ndarray(ti.u8, shape=lattice_shape)
-    occupied.fill(0)
+    occupied.from_numpy(np.zeros(lattice_shape, np.uint8))  # (ndarray.fill(0) warns: its value is an i32)
     n_samples = int(np.ceil(2.0 * cfg.sdf_trunc / cfg.voxel_size)) + 1
     for depth, cam in zip(depths, cameras):
         mark_bricks(occupied, depth.astype(np_real), ti.Vector(brick_lo.astype(np.int32).tolist(), dt=ti.i32), B,
