@@ -117,7 +117,7 @@ class Trainer:
             raise ValueError(f"scene {scene.source}: views {', '.join(missing)} have no normal prior, which "
                              f"L_normal, L_dp and L_ds need (give --normals or switch those terms off)")
         self.neighbours = select_neighbours(self.cameras, cfg.neighbours)
-        if needs_priors:
+        if self.has_priors:  # also when the losses are switched off: the previews show the masks
             self.confidence = ConfidenceMap(height, width, cfg.confidence)
             self.propagation = DepthPropagation(height, width, cfg.propagation)
             self.edges = AbnormalEdges(self.priors, cfg.edges)

@@ -129,6 +129,15 @@ def test_ablation_switches_remove_their_loss_term(trainer, switch, term):
     assert record.losses["total"] == pytest.approx(parts, rel=1e-9)
 
 
+def test_previews_of_an_rgb_only_run_show_the_masks(tiny_scene):
+    from dpgs_ti.train import Trainer
+
+    _, scene, init, _ = tiny_scene
+    rgb_only = tiny_config(loss={"use_dp": False, "use_ds": False, "use_normal_prior": False})
+    shown = Trainer(scene, init.xyz, init.rgb, rgb_only).diagnostics(0)
+    assert {"confidence_mask", "propagated_mask", "abnormal_edges"} <= set(shown)
+
+
 def test_opacity_decay_switch_changes_the_update(trainer, tmp_path):
     from dpgs_ti.io.checkpoint import load_checkpoint, save_checkpoint
 
