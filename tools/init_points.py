@@ -19,17 +19,13 @@ sys.path.insert(0, ROOT)
 import numpy as np  # noqa: E402
 import pycolmap  # noqa: E402
 
-from scenes import load_scene  # noqa: E402
+from scenes.cli import add_scene_arguments, scene_from_arguments  # noqa: E402
 from scenes.init_points import initial_points, write_ply  # noqa: E402
-from scenes.motorcycle import load_motorcycle  # noqa: E402
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("scene", help="scene folder, or 'motorcycle'")
-    parser.add_argument("--views", default=None, help="comma-separated view indices, e.g. 22,25,28")
-    parser.add_argument("--n-views", type=int, default=None, help="COLMAP scenes: N uniformly spaced views")
-    parser.add_argument("--downscale", type=int, default=1, help="integer image downscale factor")
+    add_scene_arguments(parser)
     parser.add_argument("--init", default="auto", help="auto | colmap | random | a .ply file (default auto)")
     parser.add_argument("--out", default="points.ply", help="output PLY (world units)")
     parser.add_argument("--work-dir", default=None, help="keep COLMAP's images, database and model here")
@@ -38,11 +34,7 @@ def main():
     args = parser.parse_args()
     if not args.verbose:
         pycolmap.logging.minloglevel = 1  # warnings and errors only
-    if args.scene == "motorcycle":
-        scene = load_motorcycle()
-    else:
-        views = None if args.views is None else [int(v) for v in args.views.split(",")]
-        scene = load_scene(args.scene, views=views, n_views=args.n_views, downscale=args.downscale)
+    scene = scene_from_arguments(args)
     points = initial_points(scene, args.init, work_dir=args.work_dir)
     write_ply(args.out, points)
     record = {"scene": str(scene.source or args.scene), "kind": scene.kind, "views": [v.name for v in scene.views],

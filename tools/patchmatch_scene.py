@@ -20,16 +20,12 @@ sys.path.insert(0, ROOT)
 
 from dpgs_ti import arch  # noqa: E402
 from dpgs_ti.config import PatchMatchConfig  # noqa: E402
-from scenes import load_scene  # noqa: E402
-from scenes.motorcycle import load_motorcycle  # noqa: E402
+from scenes.cli import add_scene_arguments, scene_from_arguments  # noqa: E402
 
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("scene", help="scene folder, or 'motorcycle'")
-    parser.add_argument("--views", default=None, help="comma-separated view indices, e.g. 22,25,28")
-    parser.add_argument("--n-views", type=int, default=None, help="COLMAP scenes: N uniformly spaced views")
-    parser.add_argument("--downscale", type=int, default=1, help="integer image downscale factor")
+    add_scene_arguments(parser)
     parser.add_argument("--out", default="patchmatch", help="output folder (default ./patchmatch)")
     parser.add_argument("--iterations", type=int, default=PatchMatchConfig.iterations, help="PatchMatch sweeps")
     parser.add_argument("--arch", default=None, help="auto | cpu | cuda | vulkan (default: DPGS_ARCH or auto)")
@@ -38,11 +34,7 @@ def main():
     settings = arch.init(arch=args.arch, dtype="f32")
     from dpgs_ti.mvs.fusion import dense_reconstruction
 
-    if args.scene == "motorcycle":
-        scene = load_motorcycle()
-    else:
-        views = None if args.views is None else [int(v) for v in args.views.split(",")]
-        scene = load_scene(args.scene, views=views, n_views=args.n_views, downscale=args.downscale)
+    scene = scene_from_arguments(args)
     start = time.perf_counter()
     result = dense_reconstruction(scene, args.out, patchmatch_cfg=PatchMatchConfig(iterations=args.iterations))
     record = {"scene": str(scene.source or args.scene), "views": [v.name for v in scene.views],
