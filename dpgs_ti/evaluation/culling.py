@@ -110,6 +110,15 @@ def _raster_kernels():
                 depth = 1.0 / (b0 / zs[0] + b1 / zs[1] + b2 / zs[2])  # perspective-correct z
         return depth
 
+    @ti.func
+    def pixel_box(pa, pb, pc, height, width):
+        """Inclusive pixel-centre bounds of a screen triangle, clipped to the image."""
+        x0 = ti.max(ti.ceil(ti.min(pa[0], pb[0], pc[0]), ti.i32), 0)
+        x1 = ti.min(ti.floor(ti.max(pa[0], pb[0], pc[0]), ti.i32), width - 1)
+        y0 = ti.max(ti.ceil(ti.min(pa[1], pb[1], pc[1]), ti.i32), 0)
+        y1 = ti.min(ti.floor(ti.max(pa[1], pb[1], pc[1]), ti.i32), height - 1)
+        return x0, x1, y0, y1
+
     @ti.kernel
     def depth_pass(verts: ti.types.ndarray(dtype=ti.f64, ndim=2), faces: ti.types.ndarray(dtype=ti.i64, ndim=2),
                    zbuffer: ti.types.ndarray(dtype=ti.f64, ndim=2), w2c: mat3, t: vec3,
@@ -117,10 +126,7 @@ def _raster_kernels():
         for f in range(faces.shape[0]):
             pa, pb, pc, zs = screen_triangle(verts, faces, f, w2c, t, fx, fy, cx, cy)
             if zs.min() > near:
-                x0 = ti.max(ti.ceil(ti.min(pa[0], pb[0], pc[0]), ti.i32), 0)
-                x1 = ti.min(ti.floor(ti.max(pa[0], pb[0], pc[0]), ti.i32), zbuffer.shape[1] - 1)
-                y0 = ti.max(ti.ceil(ti.min(pa[1], pb[1], pc[1]), ti.i32), 0)
-                y1 = ti.min(ti.floor(ti.max(pa[1], pb[1], pc[1]), ti.i32), zbuffer.shape[0] - 1)
+                x0, x1, y0, y1 = pixel_box(pa, pb, pc, zbuffer.shape[0], zbuffer.shape[1])
                 for y in range(y0, y1 + 1):
                     for x in range(x0, x1 + 1):
                         depth = cover(pa, pb, pc, zs, ti.f64(x), ti.f64(y))
@@ -134,10 +140,7 @@ def _raster_kernels():
         for f in range(faces.shape[0]):
             pa, pb, pc, zs = screen_triangle(verts, faces, f, w2c, t, fx, fy, cx, cy)
             if zs.min() > near:
-                x0 = ti.max(ti.ceil(ti.min(pa[0], pb[0], pc[0]), ti.i32), 0)
-                x1 = ti.min(ti.floor(ti.max(pa[0], pb[0], pc[0]), ti.i32), zbuffer.shape[1] - 1)
-                y0 = ti.max(ti.ceil(ti.min(pa[1], pb[1], pc[1]), ti.i32), 0)
-                y1 = ti.min(ti.floor(ti.max(pa[1], pb[1], pc[1]), ti.i32), zbuffer.shape[0] - 1)
+                x0, x1, y0, y1 = pixel_box(pa, pb, pc, zbuffer.shape[0], zbuffer.shape[1])
                 for y in range(y0, y1 + 1):
                     for x in range(x0, x1 + 1):
                         if cover(pa, pb, pc, zs, ti.f64(x), ti.f64(y)) == zbuffer[y, x]:
