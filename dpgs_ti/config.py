@@ -322,6 +322,9 @@ PRESETS = {
     "paper": {"iterations": 10_000, "resolution": (800, 600)},
     # The same method for a 2-core CPU: 400x300, 2000 iterations, every schedule scaled by 1/5.
     "quick": {"iterations": 2000, "resolution": (400, 300)},
+    # The benchmark suite's CPU setting (tools/benchmark.py): its dozens of runs do not fit a 2-core
+    # CPU at the quick preset, so a quarter of the pixels and half the iterations, schedules scaled.
+    "small": {"iterations": 1000, "resolution": (200, 150)},
 }
 
 

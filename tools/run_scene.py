@@ -14,6 +14,8 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
+from dpgs_ti.config import PRESETS  # noqa: E402
+
 
 def parse_views(text):
     try:
@@ -27,7 +29,7 @@ def main(argv=None):
     p.add_argument("scene", nargs="?", help="DTU-layout or COLMAP scene folder (default: built-in synthetic scene)")
     p.add_argument("--views", type=parse_views, help="DTU view indices (default 22,25,28)")
     p.add_argument("--n-views", type=int, help="COLMAP scenes: that many uniformly sampled views")
-    p.add_argument("--preset", default="quick", choices=["quick", "paper"])
+    p.add_argument("--preset", default="quick", choices=sorted(PRESETS))
     p.add_argument("--iters", type=int, help="training iterations (every schedule scales with it)")
     p.add_argument("--arch", default=None, help="auto|cpu|cuda|vulkan (default: DPGS_ARCH or auto)")
     p.add_argument("--normals", help="normal-prior folder (default: the scene's normal/ folder, else "
