@@ -91,8 +91,9 @@ class NormalPriorConfig:
 
     frame: str = "camera"  # "camera" or "world": the frame the stored vectors are expressed in
     # Axes of the stored vectors in terms of ours (OpenCV: x right, y down, z forward):
-    # "opencv" = "+x+y+z"; "opengl" = "+x-y-z" (x right, y up, z towards the viewer, as Omnidata
-    # and most normal-map PNGs store them); or any signed permutation such as "+x-y-z".
+    # "opencv" = "+x+y+z"; "opengl" = "+x-y-z" (x right, y up, z towards the viewer, as most
+    # normal-map PNGs store them; Omnidata's own axes differ, see NORMAL_MODEL_PRESETS); or any
+    # signed permutation such as "+x-y-z".
     axes: str = "opencv"
     # Allowed | |n| - 1 | per pixel. Float files: float16 storage rounds to ~5e-4. 8-bit PNG: each
     # channel is off by up to 1/255 after mapping to [-1, 1], so |n| is off by up to sqrt(3)/255.
@@ -190,6 +191,13 @@ class GeometryLossConfig:
     # L_normal compares N/|N| with the prior where the rendered alpha exceeds this (a normal needs
     # some opacity behind it) and averages over pixels and the 3 channels (torch l1_loss) [method §4.5].
     normal_min_alpha: float = 0.5
+    # PGSR's multi-view losses, the benchmark's baseline (LossConfig.use_pgsr_multiview; DP-GS does
+    # not use them as losses [method §4.5]). Patch size, NCC eps and the behind-camera depth are
+    # ConfidenceConfig's patch_radius, ncc_eps and min_source_depth.
+    lambda_geo: float = 0.03  # multi_view_geo_weight [method §2.5]
+    lambda_ncc: float = 0.15  # multi_view_ncc_weight [method §2.6]
+    geo_max_error_px: float = 1.0  # L_geo pixels valid where e < 1 px (multi_view_pixel_noise_th) [method §2.5]
+    ncc_max_cost: float = 0.9  # L_ncc pixels valid where clamp(1 - NCC^2, 0, 2) < 0.9 (lncc mask) [method §2.6]
 
 
 # ---- training building blocks: colour losses, Adam, densification, presets (issue 5) ------------
@@ -222,6 +230,9 @@ class LossConfig:
     use_normal_prior: bool = True
     use_dp: bool = True
     use_ds: bool = True
+    # The benchmark's PGSR-style baseline: PGSR's L_geo and L_ncc as losses (run it with use_dp off)
+    # [method §2.5, §2.6; issue 7].
+    use_pgsr_multiview: bool = False
     # Start iterations. The paper gives none; PGSR starts its multi-view terms at 7000 of 30000,
     # i.e. ~2300 of 10000 [method §2.8, §4]. The normal prior needs no rendered geometry to be
     # trusted, so it supervises from the start (our choice, [method §4.5]).
@@ -229,6 +240,7 @@ class LossConfig:
     normal_from_iter: int = iteration_valued(0)
     dp_from_iter: int = iteration_valued(2300)
     ds_from_iter: int = iteration_valued(2300)
+    pgsr_from_iter: int = iteration_valued(2300)  # as L_dp: PGSR's multi-view terms from 7000 of 30000 [method §2.8]
 
 
 @dataclass(frozen=True)
@@ -362,6 +374,34 @@ def resolve(preset: str = "paper", overrides: dict | None = None) -> TrainConfig
         raise ValueError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     cfg = _apply(TrainConfig(), PRESETS[preset])
     return _apply(cfg, overrides or {})
+
+
+def dotted_overrides(settings, into: dict | None = None) -> dict:
+    """(KEY, VALUE) pairs with dotted keys ("confidence.tau", 0.7), as tools/run_scene.py --set
+    parses them, as a nested mapping for ``resolve``, merged into ``into``. ``resolve`` rejects an
+    unknown key with its name."""
+    out = {} if into is None else into
+    for key, value in settings:
+        *groups, leaf = key.split(".")
+        node = out
+        for group in groups:
+            node = node.setdefault(group, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"setting {key!r}: {group!r} is a value, not a group of settings")
+        node[leaf] = value
+    return out
+
+
+# The paper's published numbers: mean DTU Chamfer distance (mm) over its 15 scans with 3 small-overlap
+# views. The benchmark report prints them beside ours as a labelled reference column, never a target.
+PAPER_ABLATION_CD = {"rgb": 2.79, "normal": 2.28, "decay": 1.55, "dp": 1.13, "ds": 1.38,  # benchmark method
+                     "full": 1.02}  # names of the Table 4 rows [paper Table 4; method §0]
+PAPER_PROPAGATION_CD = {4: 1.126, 6: 1.069, 8: 1.052, 10: 1.021, 12: 1.063, 14: 1.027, 16: 1.019, 18: 1.056,
+                        20: 1.032}  # propagation iterations t -> CD [paper Table 5; method §0]
+PAPER_PRIOR_CD = {"Omnidata": 1.14, "Metric3Dv2": 1.02, "StableNormal": 1.05}  # normal prior [paper Table 6]
+PAPER_INIT_CD = {"colmap": 1.02, "mast3r": 0.85}  # "Ours" (COLMAP cloud) / "Ours#" (MASt3R) [paper Table 1; method §0]
+PAPER_PGSR_CD = 2.38  # PGSR, the dense-view method, on the same 3 views [paper Table 1; method §0]
+PAPER_EFFICIENCY = {"gpu": "RTX3090", "gpu_memory_gb": 3.0, "training_min": 10.0}  # [paper Table 3]
 
 
 # --------------------------------------------------------------------------------------------------
@@ -578,3 +618,75 @@ class FusionConfig:
     max_normal_deg: float = 10.0  # angle between the two views' normals (COLMAP max_normal_error = 10)
     min_consistent_views: int = 1  # other views that must agree (COLMAP min_num_pixels = 5 counts the ref
     #   too, but with 3 views at most 2 can agree)
+
+
+# -- learned normal estimators exported to ONNX (issue 8) -----------------------------------------
+# Sources of the presets, read in the estimators' own repositories: [omnidata] EPFL-VILAB/omnidata
+# omnidata_tools/torch/{demo.py, train_normal.py, dataloader/transforms.py}; [dsine] baegwangbin/DSINE
+# README.md ("About the coordinate system"), hubconf.py, utils/utils.py (get_padding, pad_input),
+# data/d2n/cross.py; [metric3d] YvanYin/Metric3D hubconf.py, onnx/metric3d_onnx_export.py,
+# onnx/test.onnx.py; and [method §4.6].
+
+
+@dataclass(frozen=True)
+class NormalModelConfig:
+    """How a normal estimator exported to ONNX is fed and read (dpgs_ti/normal_model.py).
+
+    In: the view's RGB image in [0, 1] is resized to ``input_size`` ("stretch": exactly; "fit":
+    keeping its aspect ratio, inside it), padded (centred, with ``pad_rgb``) to input_size and to a
+    multiple of ``pad_multiple``, put in ``channel_order``, mapped to (x * scale - mean) / std and
+    laid out as ``layout`` with a batch of 1. With ``intrinsics_input`` a second input receives the
+    (1, 3, 3) camera matrix of that network image. Out: output ``output_index`` (``output_layout``)
+    holds the normal in its first three channels, in ``output_range``, with axes ``axes`` in the
+    notation of NormalPriorConfig.axes.
+    """
+
+    input_size: tuple | None = None  # (height, width) of the network input; None: the image's own size
+    resize: str = "stretch"  # "stretch" | "fit" (only with input_size)
+    pad_multiple: int = 1  # pad height and width up to a multiple of this
+    pad_rgb: tuple = (0.0, 0.0, 0.0)  # padding colour, RGB in [0, 1], before the normalisation
+    channel_order: str = "rgb"  # "rgb" | "bgr"
+    scale: float = 1.0  # the [0, 1] image is multiplied by this, then (x - mean) / std
+    mean: tuple = (0.0, 0.0, 0.0)  # per channel of channel_order, in the scaled units
+    std: tuple = (1.0, 1.0, 1.0)
+    layout: str = "NCHW"  # "NCHW" | "NHWC" of the image input
+    intrinsics_input: bool = False  # the model's second input takes the (1, 3, 3) K of its image
+    output_index: int = 0  # which of the model's outputs is the normal map
+    output_layout: str = "NCHW"  # "NCHW" | "NHWC"; channels 0..2 are the normal, any further ones ignored
+    output_range: str = "-1..1"  # "-1..1" or "0..1" (mapped by 2 v - 1)
+    axes: str = "opencv"  # the output's axes in ours, as NormalPriorConfig.axes ("+x-y-z", ...)
+
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)  # torchvision Normalize, [dsine] hubconf.py
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+# Override mappings of NormalModelConfig (apply with normal_model_preset).
+NORMAL_MODEL_PRESETS = {
+    # Any size in, [-1, 1] NCHW out in our axes: a model exported for this project.
+    "generic": {},
+    # Omnidata DPT-hybrid v2: 384x384 input (demo.py resizes the short side to 384 and centre-crops;
+    # we stretch the whole image so that every pixel gets a normal), RGB ToTensor only, no
+    # mean/std (transforms.py transform_8bit); output clamped to [0, 1] (demo.py, train_normal.py);
+    # axes "+X right, +Y down, +Z from screen to me" (transforms.py transform_normal_cam) [omnidata].
+    "omnidata": {"input_size": (384, 384), "output_range": "0..1", "axes": "+x+y-z"},
+    # DSINE: any size, zero-padded (black, centred) to a multiple of 32, ImageNet mean/std, the
+    # intrinsics as a second input; output (B, 3, H, W) in [-1, 1], axes (right, down, front) with
+    # normals pointing away from the camera (a wall facing it is (0, 0, 1)), i.e. -ours [dsine].
+    "dsine": {"pad_multiple": 32, "mean": IMAGENET_MEAN, "std": IMAGENET_STD, "intrinsics_input": True,
+              "axes": "-x-y-z"},
+    # Metric3Dv2 ViT: keep-ratio resize into 616x1064, padded (centred) with the mean colour
+    # (123.675, 116.28, 103.53) / 255; the official ONNX export normalises inside the model, so the
+    # input is RGB in 0..255 [metric3d]; prediction_normal[:, :3] is the camera-frame normal in
+    # [-1, 1] (channel 3, a confidence, is ignored) [metric3d; method §4.6]. Its axis signs are not
+    # documented: OpenCV assumed, to be verified once per [method §4.6].
+    "metric3d": {"input_size": (616, 1064), "resize": "fit", "pad_rgb": IMAGENET_MEAN, "scale": 255.0},
+}
+
+
+def normal_model_preset(name: str, overrides: dict | None = None) -> NormalModelConfig:
+    """The NormalModelConfig of a named preset ("generic", "omnidata", "dsine", "metric3d"), then
+    ``overrides`` (lists become tuples, so that values parsed from JSON fit)."""
+    if name not in NORMAL_MODEL_PRESETS:
+        raise ValueError(f"unknown normal-model preset {name!r} (known: {', '.join(NORMAL_MODEL_PRESETS)})")
+    changes = {k: tuple(v) if isinstance(v, list) else v for k, v in (overrides or {}).items()}
+    return override(override(NormalModelConfig(), NORMAL_MODEL_PRESETS[name]), changes)

@@ -28,6 +28,8 @@ from dpgs_ti.config import TrainConfig, as_dict
 
 DEFAULT_SCENE = "textured_object"
 DEFAULT_VIEWS = (22, 25, 28)  # DTU's small-overlap triple [method §1.1]
+PATCHMATCH_PRIOR = "patchmatch"  # RunOptions.normals value (--normals patchmatch): PatchMatch normals even
+#                                  when the scene has its own normal/ folder
 
 
 @dataclass
@@ -38,7 +40,10 @@ class RunOptions:
     out_dir: str = "out/run"
     views: tuple | None = None  # DTU view indices; default (22, 25, 28) for DTU-layout scenes
     n_views: int | None = None  # COLMAP: that many uniformly sampled views
-    normals: str | None = None  # normal-prior folder; default: the scene's own normal/ folder
+    normals: str | None = None  # normal-prior folder; default: see choose_normal_prior
+    normal_model: str | None = None  # ONNX normal estimator (dpgs_ti.normal_model); wins over the scene's normal/
+    normal_model_preset: str = "generic"  # config.NORMAL_MODEL_PRESETS
+    normal_model_overrides: dict | None = None  # NormalModelConfig settings over the preset
     # colmap-dense (PatchMatch fusion) | colmap (sparse SIFT) | random | auto | a PLY (world frame);
     # None = colmap-dense for a user's scene, auto (sparse SIFT) for the built-in default scene
     init: str | None = None
@@ -60,11 +65,60 @@ def _log(msg: str):
 
 
 # -- stage 1: the scene ---------------------------------------------------------------------------
+def training_downscale(native_width: int, training_width: int) -> int:
+    """The integer factor by which a run shrinks images ``native_width`` px wide towards the
+    configured training width (``TrainConfig.resolution[0]``)."""
+    return max(1, int(round(native_width / training_width)))
+
+
+def choose_normal_prior(opts: RunOptions, folder: Path) -> str:
+    """Which normal prior a run on the scene ``folder`` uses: "patchmatch" when opts.normals is
+    PATCHMATCH_PRIOR, else "given" (opts.normals), else "model"
+    (opts.normal_model: asked for explicitly, so it wins over the scene's own files), else "scene"
+    (the scene's normal/ folder), else "patchmatch" (PatchMatch stereo on the photos)."""
+    if opts.normals and opts.normal_model:
+        raise ValueError(f"give either a normal-prior folder ({opts.normals}) or a normal model "
+                         f"({opts.normal_model}), not both")
+    if opts.normals == PATCHMATCH_PRIOR:
+        return "patchmatch"
+    if opts.normals:
+        return "given"
+    if opts.normal_model:
+        return "model"
+    return "scene" if (folder / "normal").is_dir() else "patchmatch"
+
+
+def run_normal_model(opts: RunOptions, scene, probe, folder: Path, out_dir: Path):
+    """Priors of ``scene``'s views from opts.normal_model, fed the full-size photos of ``probe``,
+    cached in the scene folder's dpgs_cache/normal_model/ (out_dir's when the scene folder is not
+    writable), attached to the views. Returns the NormalModelRun."""
+    from dpgs_ti import arch
+    from dpgs_ti.config import normal_model_preset
+    from dpgs_ti.normal_model import estimate_normals
+    from scenes.priors import attach_normal_priors
+
+    config = normal_model_preset(opts.normal_model_preset, opts.normal_model_overrides)
+    cache = folder / "dpgs_cache" / "normal_model"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        _log(f"scene folder not writable ({err}); caching the model's normals in {out_dir}")
+        cache = out_dir / "normal_model"
+    run = estimate_normals(opts.normal_model, scene.views, cache, config, arch.settings().arch, probe.views)
+    done = (f"reusing the cached maps in {run.folder}" if run.cached else
+            f"{len(scene.views)} views in {run.meta['seconds']:.1f} s on {run.meta['provider']}, "
+            f"cached in {run.folder}")
+    _log(f"normal prior from {opts.normal_model} (preset {opts.normal_model_preset}): {done}")
+    attach_normal_priors(scene, run.folder)
+    return run
+
+
 def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
-    """Load (or, for the default, generate) the scene at the training resolution. Fails before any
-    training work with a message naming the bad input."""
+    """Load (or, for the default, generate) the scene at the training resolution, with its normal
+    prior (choose_normal_prior). Fails before any training work with a message naming the bad input."""
     from scenes.colmap import is_colmap_folder
     from scenes.load import load_scene
+    from scenes.priors import attach_normal_priors
 
     if opts.scene is None:
         from scenes.synthetic import make_scene
@@ -83,13 +137,11 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
     views = opts.views
     if views is None and not colmap and opts.n_views is None:
         views = DEFAULT_VIEWS
-    normals = opts.normals
-    prior = "given" if normals else None
-    if normals is None and (folder / "normal").is_dir():
-        normals, prior = "normal", "scene"
+    prior = choose_normal_prior(opts, folder)
+    normals = {"given": opts.normals, "scene": "normal"}.get(prior)
     probe = load_scene(folder, views=views, n_views=opts.n_views, downscale=1, normals=None)
     native = probe.views[0].camera.width
-    downscale = max(1, int(round(native / cfg.resolution[0])))
+    downscale = training_downscale(native, cfg.resolution[0])
     if downscale > 1 and native % downscale:
         raise ValueError(f"scene images are {native} px wide; the training width {cfg.resolution[0]} needs an "
                          f"integer downscale of it (got {native / cfg.resolution[0]:.3f})")
@@ -97,17 +149,21 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
         if (downscale > 1 or normals) else probe
     if len(scene.views) < 2:
         raise ValueError(f"scene {folder}: {len(scene.views)} view(s) selected; DP-GS needs at least 2")
+    model_run = None
+    if prior == "model":
+        model_run = run_normal_model(opts, scene, probe, folder, out_dir)
+        prior = f"model:{Path(opts.normal_model).name}"
     dense = None
-    if normals is None or opts.init == "colmap-dense":
+    if prior == "patchmatch" or opts.init == "colmap-dense":
         # no prior files: PatchMatch stereo on the photos gives the normal prior (and the dense cloud)
         from dpgs_ti.mvs.fusion import dense_reconstruction
 
         _log(f"PatchMatch stereo on the {len(scene.views)} views (normal prior / dense initialisation)")
         dense = dense_reconstruction(scene, out_dir / "patchmatch")
-        if normals is None:
-            normals, prior = dense["normal_folder"], "patchmatch"
-            scene = load_scene(folder, views=views, n_views=opts.n_views, downscale=downscale, normals=normals)
+        if prior == "patchmatch":
+            attach_normal_priors(scene, dense["normal_folder"])
     scene.meta["prior_used"] = prior
+    scene.meta["normal_model"] = None if model_run is None else model_run.summary()
     scene.meta["training_downscale"] = downscale
     scene.meta["patchmatch"] = None if dense is None else {"ply": str(dense["ply"]), **dense["stats"]}
     return scene, folder
@@ -344,7 +400,8 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         "psnr_inputs": trainer.input_psnr(),
         "depth_error_median": {"start": depth_error_initial, "final": median_depth_error(trainer, scene)},
         "scale_mat_center": scene.unit_center.tolist(), "scale_mat_radius": scene.unit_scale,
-        "normal_prior": scene.meta["prior_used"], "mesh": {"vertices": len(mesh.vertices), "faces": len(mesh.faces)},
+        "normal_prior": scene.meta["prior_used"], "normal_model": scene.meta["normal_model"],
+        "mesh": {"vertices": len(mesh.vertices), "faces": len(mesh.faces)},
         "evaluation": evaluation, "densify_events": trainer.history.densify_events,
         "config": as_dict(cfg),
     }

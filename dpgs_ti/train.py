@@ -8,7 +8,9 @@ Each iteration (README "Training loop"):
    from that mask; once L_ds is active, detect r's abnormal depth edges and draw the L_ds pairs
    (tape paused, so that the backward sees the same pairs); then add
    L_rgb + 0.5 L_dp + 0.03 L_ds + 0.1 L_normal + 100 L_scale (each from its start iteration, each
-   switchable for the ablations); s itself is not supervised in that iteration;
+   switchable for the ablations); s itself is not supervised in that iteration. The benchmark's
+   PGSR-style baseline (LossConfig.use_pgsr_multiview, normally with L_dp off) renders s the same
+   way and adds PGSR's L_geo and L_ncc of r against s instead (dpgs_ti.mvs.multiview_losses);
 3. back-propagate, accumulate densification statistics, decay opacities (Binocular3DGS, before the
    step), Adam step, densify/prune on schedule, checkpoint on schedule.
 Training runs in the unit-sphere frame given by scene.scale_mat.
@@ -30,7 +32,7 @@ from dpgs_ti.config import TrainConfig
 from dpgs_ti.densify import accumulate_stats, decay_due, decay_opacity, densify_and_prune, densify_due, \
     init_from_points, stats_due
 from dpgs_ti.losses import PhotometricLoss, ScaleFlattening
-from dpgs_ti.mvs import (AbnormalEdges, ConfidenceMap, DepthPropagation, NormalPriorLoss, ViewPriors,
+from dpgs_ti.mvs import (AbnormalEdges, ConfidenceMap, DepthPropagation, MultiViewLosses, NormalPriorLoss, ViewPriors,
                          add_depth_propagation_loss, add_edge_smoothing_loss, select_neighbours)
 from dpgs_ti.optim import Adam, active_sh_degree
 from dpgs_ti.render import Renderer
@@ -111,17 +113,19 @@ class Trainer:
         self.scale_loss = ScaleFlattening(cfg.loss)
         self.has_priors = all(v.normal_prior is not None for v in scene.views)
         self.priors = ViewPriors.from_views(scene.views) if self.has_priors else None
-        needs_priors = cfg.loss.use_normal_prior or cfg.loss.use_dp or cfg.loss.use_ds
+        needs_priors = cfg.loss.use_normal_prior or cfg.loss.use_dp or cfg.loss.use_ds or cfg.loss.use_pgsr_multiview
         if needs_priors and not self.has_priors:
             missing = [v.name or str(v.index) for v in scene.views if v.normal_prior is None]
             raise ValueError(f"scene {scene.source}: views {', '.join(missing)} have no normal prior, which "
-                             f"L_normal, L_dp and L_ds need (give --normals or switch those terms off)")
+                             f"L_normal, L_dp, L_ds and the PGSR losses need (give --normals or switch those terms "
+                             f"off)")
         self.neighbours = select_neighbours(self.cameras, cfg.neighbours)
         if self.has_priors:  # also when the losses are switched off: the previews show the masks
             self.confidence = ConfidenceMap(height, width, cfg.confidence)
             self.propagation = DepthPropagation(height, width, cfg.propagation)
             self.edges = AbnormalEdges(self.priors, cfg.edges)
             self.normal_loss = NormalPriorLoss(cfg.loss.geometry.normal_min_alpha)
+            self.multiview = MultiViewLosses(height, width, cfg.confidence, cfg.loss.geometry)
         self.optimizer = Adam(cfg.optim, self.extent)
         self.loss = ti.field(arch.settings().real, shape=(), needs_grad=True)
         self.history = History()
@@ -137,6 +141,8 @@ class Trainer:
             "normal": loss.use_normal_prior and iteration >= loss.normal_from_iter,
             "dp": loss.use_dp and iteration >= loss.dp_from_iter,
             "ds": loss.use_ds and iteration >= loss.ds_from_iter,
+            "geo": loss.use_pgsr_multiview and iteration >= loss.pgsr_from_iter,
+            "ncc": loss.use_pgsr_multiview and iteration >= loss.pgsr_from_iter,
         }
 
     # -- one iteration --------------------------------------------------------------------------
@@ -156,12 +162,15 @@ class Trainer:
             losses[name] = float(self.loss[None]) - before
             return float(self.loss[None])
 
+        src = self.cameras[neighbour]
+        uses_neighbour = terms["dp"] or terms["geo"] or terms["ncc"]
         with ti.ad.Tape(self.loss):
             self.renderer.render(self.store, cam, REF_SLOT, sh_degree=sh_degree)
+            if uses_neighbour:
+                with tape_paused():
+                    self.renderer.render(self.store, src, NEIGHBOUR_SLOT, sh_degree=sh_degree)
             if terms["dp"]:
                 with tape_paused():
-                    src = self.cameras[neighbour]
-                    self.renderer.render(self.store, src, NEIGHBOUR_SLOT, sh_degree=sh_degree)
                     self.confidence.compute(self.frames, self.priors, cam, view, [(src, neighbour, NEIGHBOUR_SLOT)],
                                             ref_slot=REF_SLOT)
                     self.propagation.run(self.frames, self.confidence.mask, self.priors, cam, view, ref_slot=REF_SLOT)
@@ -169,6 +178,9 @@ class Trainer:
                 with tape_paused():
                     self.edges.detect(self.frames, cam, view, ref_slot=REF_SLOT)
                     self.edges.sample_pairs(self.frames, self.rng)
+            if terms["geo"] or terms["ncc"]:  # on the tape: its backward carries L_ncc's gradient
+                self.multiview.prepare(self.frames, self.priors, cam, view, src, neighbour, NEIGHBOUR_SLOT,
+                                       ref_slot=REF_SLOT)
             total = 0.0
             self.photometric.add_rgb(self.loss, view)
             total = added("rgb", total)
@@ -184,6 +196,12 @@ class Trainer:
             if terms["ds"]:
                 add_edge_smoothing_loss(self.frames, self.edges, self.priors, cam, view, self.loss, weights.lambda_ds)
                 total = added("ds", total)
+            if terms["geo"]:
+                self.multiview.add_geo(self.loss, weights.lambda_geo)
+                total = added("geo", total)
+            if terms["ncc"]:
+                self.multiview.add_ncc(self.loss, weights.lambda_ncc)
+                total = added("ncc", total)
         losses["total"] = float(self.loss[None])
         if not math.isfinite(losses["total"]):
             raise FloatingPointError(f"iteration {it}: the loss is {losses['total']} ({losses})")
@@ -202,7 +220,7 @@ class Trainer:
             if self.store.count == 0:
                 raise RuntimeError(f"iteration {it}: pruning removed every Gaussian ({event})")
         self.iteration = it
-        record = StepRecord(it, view, neighbour if terms["dp"] else None, losses, self.store.count,
+        record = StepRecord(it, view, neighbour if uses_neighbour else None, losses, self.store.count,
                             time.perf_counter() - t0)
         self.history.records.append(record)
         return record

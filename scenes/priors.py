@@ -154,3 +154,18 @@ def load_normal_prior(path: Path, camera: Camera, frame: str = NormalPriorConfig
     conf = valid.astype(np.float64) if confidence is None else np.where(valid, confidence, 0.0)
     flipped = float(away.sum() / max(valid.sum(), 1))
     return NormalPrior(n.astype(np.float32), conf.astype(np.float32), path, flipped)
+
+
+def attach_normal_priors(scene, folder, frame: str = "camera", axes: str = "opencv",
+                         config: NormalPriorConfig = NormalPriorConfig()) -> None:
+    """Give every view of ``scene`` (a scenes.scene.Scene) the prior ``folder/<view name>.npy|png``,
+    read at the view's own (training) resolution: priors made for the loaded views, such as
+    PatchMatch's or a learned model's. Records the folder and per-view files in ``scene.meta`` as
+    the loaders do."""
+    folder = Path(folder)
+    per_view = scene.meta.setdefault("per_view", [{} for _ in scene.views])
+    for view, facts in zip(scene.views, per_view):
+        loaded = load_normal_prior(find_prior_file(folder, [view.name]), view.camera, frame, axes, config)
+        view.normal_prior, view.normal_prior_confidence = loaded.normals, loaded.confidence
+        facts.update(normal_prior_file=str(loaded.path), normal_prior_flipped=loaded.flipped_fraction)
+    scene.meta["normal_prior"] = {"folder": str(folder), "frame": frame, "axes": axes}

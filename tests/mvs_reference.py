@@ -53,8 +53,9 @@ def project(K, X):
     return np.stack([K[0, 0] * X[..., 0] / X[..., 2] + K[0, 2], K[1, 1] * X[..., 1] / X[..., 2] + K[1, 2]], -1)
 
 
-def confidence(depth_r, normal_r, dist_r, grey_r, depth_s, grey_s, ref: Camera, src: Camera, cfg):
-    """(c_geo, c_pho, conf), each (H, W), of the reference rendering against one source."""
+def reprojection_error(depth_r, depth_s, ref: Camera, src: Camera, min_z):
+    """(error, ok), each (H, W): the forward-backward reprojection error in pixels and where the
+    reprojection is defined (positive depths, inside the source image)."""
     h, w = depth_r.shape
     ys, xs = np.mgrid[0:h, 0:w].astype(np.float64)
     R_rs = src.R @ ref.R.T
@@ -65,36 +66,73 @@ def confidence(depth_r, normal_r, dist_r, grey_r, depth_s, grey_s, ref: Camera, 
         p_s = project(src.K, X_s)
         inside = (p_s[..., 0] >= 0) & (p_s[..., 0] <= src.width - 1)
         inside &= (p_s[..., 1] >= 0) & (p_s[..., 1] <= src.height - 1)
-        ok = (depth_r > cfg.min_source_depth) & (X_s[..., 2] > cfg.min_source_depth) & inside
+        ok = (depth_r > min_z) & (X_s[..., 2] > min_z) & inside
         z_s = np.where(ok, bilinear(depth_s, np.where(ok, p_s[..., 0], 0), np.where(ok, p_s[..., 1], 0)), 0.0)
-        ok &= z_s > cfg.min_source_depth
+        ok &= z_s > min_z
         X_back = (X_s * (z_s / X_s[..., 2])[..., None] - t_rs) @ R_rs  # R_sr = R_rs^T
-        ok &= X_back[..., 2] > cfg.min_source_depth
+        ok &= X_back[..., 2] > min_z
         error = np.linalg.norm(project(ref.K, X_back) - np.stack([xs, ys], -1), axis=-1)
-    ok &= error <= cfg.max_reprojection_px
-    c_geo = np.where(ok, np.exp(-np.where(ok, error, 0.0)), 0.0)
+    return np.where(ok, error, 0.0), ok
 
-    c_pho = np.zeros((h, w))
-    r = cfg.patch_radius
-    offsets = [(dx, dy) for dy in range(-r, r + 1) for dx in range(-r, r + 1)]
-    K_r_inv = np.linalg.inv(ref.K)
-    for y, x in zip(*np.nonzero(c_geo > 0)):
-        if dist_r[y, x] <= 0 or not (r <= x < w - r and r <= y < h - r):
-            continue
-        q = normal_r[y, x] / dist_r[y, x]
-        Hm = src.K @ (R_rs - np.outer(t_rs, q)) @ K_r_inv
-        pts = np.array([[x + dx, y + dy, 1.0] for dx, dy in offsets]) @ Hm.T
-        if np.any(pts[:, 2] <= 0):
-            continue
-        px, py = pts[:, 0] / pts[:, 2], pts[:, 1] / pts[:, 2]
-        if np.any((px < 0) | (px > src.width - 1) | (py < 0) | (py > src.height - 1)):
-            continue
-        a = np.array([grey_r[y + dy, x + dx] for dx, dy in offsets])
-        b = bilinear(grey_s, px, py)
-        a, b = a - a.mean(), b - b.mean()
-        ncc = (a @ b) / math.sqrt((a @ a) * (b @ b) + cfg.ncc_eps)
-        c_pho[y, x] = min(max(ncc, 0.0), 1.0)
+
+def patch_ncc(grey_r, grey_s, xs, ys, planes, ref: Camera, src: Camera, radius, eps):
+    """(n,) signed NCC of the (2 radius + 1)^2 patches around reference pixels (xs, ys) (n,) against
+    the source sampled through the homographies of the planes q . X = -1 (planes (n, 3), q = n / d,
+    reference frame); NaN where a patch leaves an image or its warp passes behind the source."""
+    h, w = grey_r.shape
+    xs, ys = np.asarray(xs), np.asarray(ys)
+    R_rs = src.R @ ref.R.T
+    t_rs = src.t - R_rs @ ref.t
+    Hm = src.K @ (R_rs[None] - t_rs[None, :, None] * np.asarray(planes)[:, None, :]) @ np.linalg.inv(ref.K)
+    dy, dx = np.mgrid[-radius:radius + 1, -radius:radius + 1].reshape(2, -1)
+    px, py = xs[:, None] + dx, ys[:, None] + dy  # (n, k)
+    pts = np.einsum("nij,nkj->nki", Hm, np.stack([px, py, np.ones_like(px)], -1).astype(np.float64))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u, v = pts[..., 0] / pts[..., 2], pts[..., 1] / pts[..., 2]
+    ok = (xs >= radius) & (xs < w - radius) & (ys >= radius) & (ys < h - radius) & np.all(pts[..., 2] > 0, 1)
+    ok &= np.all((u >= 0) & (u <= src.width - 1) & (v >= 0) & (v <= src.height - 1), 1)
+    a = grey_r[np.clip(py, 0, h - 1), np.clip(px, 0, w - 1)]
+    b = bilinear(grey_s, np.where(ok[:, None], u, 0), np.where(ok[:, None], v, 0))
+    a, b = a - a.mean(1, keepdims=True), b - b.mean(1, keepdims=True)
+    ncc = (a * b).sum(1) / np.sqrt((a * a).sum(1) * (b * b).sum(1) + eps)
+    return np.where(ok, ncc, np.nan)
+
+
+def confidence(depth_r, normal_r, dist_r, grey_r, depth_s, grey_s, ref: Camera, src: Camera, cfg):
+    """(c_geo, c_pho, conf), each (H, W), of the reference rendering against one source."""
+    error, ok = reprojection_error(depth_r, depth_s, ref, src, cfg.min_source_depth)
+    ok &= error <= cfg.max_reprojection_px
+    c_geo = np.where(ok, np.exp(-error), 0.0)
+    c_pho = np.zeros(depth_r.shape)
+    ys, xs = np.nonzero((c_geo > 0) & (dist_r > 0))
+    ncc = patch_ncc(grey_r, grey_s, xs, ys, normal_r[ys, xs] / dist_r[ys, xs, None], ref, src, cfg.patch_radius,
+                    cfg.ncc_eps)
+    c_pho[ys, xs] = np.clip(np.nan_to_num(ncc, nan=0.0), 0.0, 1.0)
     return c_geo, c_pho, c_geo * c_pho
+
+
+def pgsr_multiview(depth_r, normal_r, dist_r, grey_r, depth_s, grey_s, ref: Camera, src: Camera, cfg, geo_cfg,
+                   masks=None):
+    """PGSR's (L_geo, L_ncc), unweighted [method §2.5, §2.6], and the masks {"geo_valid",
+    "weight", "ncc_valid"} ((H, W) bool, float, bool). Given ``masks`` (from an earlier call),
+    those are held fixed: then the result is the function whose gradient the losses compute
+    (detached weights, validity decided in the forward pass)."""
+    error, ok = reprojection_error(depth_r, depth_s, ref, src, cfg.min_source_depth)
+    if masks is None:
+        geo_valid = ok & (error < geo_cfg.geo_max_error_px)
+        masks = {"geo_valid": geo_valid, "weight": np.where(geo_valid, np.exp(-error), 0.0)}
+    geo_valid, weight = masks["geo_valid"], masks["weight"]
+    l_geo = (weight * error)[geo_valid].sum() / max(geo_valid.sum(), 1)
+    cost = np.full(depth_r.shape, np.nan)
+    ys, xs = np.nonzero(masks["ncc_valid"] if "ncc_valid" in masks else geo_valid & (dist_r > 0))
+    ncc = patch_ncc(grey_r, grey_s, xs, ys, normal_r[ys, xs] / dist_r[ys, xs, None], ref, src, cfg.patch_radius,
+                    cfg.ncc_eps)
+    cost[ys, xs] = np.clip(1.0 - ncc * ncc, 0.0, 2.0)  # NaN stays NaN
+    if "ncc_valid" not in masks:
+        masks["ncc_valid"] = np.nan_to_num(cost, nan=2.0) < geo_cfg.ncc_max_cost
+    ncc_valid = masks["ncc_valid"]
+    l_ncc = (weight * np.nan_to_num(cost))[ncc_valid].sum() / max(ncc_valid.sum(), 1)
+    return l_geo, l_ncc, masks
 
 
 def propagate(depth, anchors, prior, camera: Camera, iterations, cfg):

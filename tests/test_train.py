@@ -129,6 +129,27 @@ def test_ablation_switches_remove_their_loss_term(trainer, switch, term):
     assert record.losses["total"] == pytest.approx(parts, rel=1e-9)
 
 
+def test_pgsr_switch_adds_the_geo_and_ncc_terms(trainer):
+    """The benchmark's PGSR-style baseline: L_dp off, PGSR's L_geo and L_ncc on (off by default)."""
+    full = trainer.cfg
+    assert not any(trainer.active_terms(10**6)[k] for k in ("geo", "ncc"))
+    try:
+        baseline = dataclasses.replace(full.loss, use_dp=False, use_pgsr_multiview=True, pgsr_from_iter=1)
+        trainer.cfg = dataclasses.replace(full, loss=baseline)
+        record = trainer.step()
+    finally:
+        trainer.cfg = full
+    assert {"geo", "ncc", "ds", "normal"} <= set(record.losses) and "dp" not in record.losses
+    assert record.neighbour is not None
+    counts = {"geo": int(trainer.multiview.count[0]), "ncc": int(trainer.multiview.count[1])}
+    assert counts["geo"] > 0.1 * WIDTH * HEIGHT and counts["ncc"] > 0, counts
+    geometry = full.loss.geometry
+    assert 0 < record.losses["geo"] < geometry.lambda_geo * np.exp(-1.0)  # e exp(-e) < 1/e for e < 1 px
+    assert 0 < record.losses["ncc"] < geometry.lambda_ncc * geometry.ncc_max_cost
+    parts = sum(v for k, v in record.losses.items() if k not in ("total", "psnr"))
+    assert record.losses["total"] == pytest.approx(parts, rel=1e-9)
+
+
 def test_previews_of_an_rgb_only_run_show_the_masks(tiny_scene):
     from dpgs_ti.train import Trainer
 

@@ -9,12 +9,13 @@ go to --out. Ctrl-C saves a checkpoint; --resume continues from it.
 """
 
 import argparse
+import json
 import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from dpgs_ti.config import PRESETS  # noqa: E402
+from dpgs_ti.config import NORMAL_MODEL_PRESETS, PRESETS  # noqa: E402
 
 
 def parse_views(text):
@@ -24,6 +25,18 @@ def parse_views(text):
         raise argparse.ArgumentTypeError(f"--views expects comma-separated integers, got {text!r}") from None
 
 
+def parse_setting(text):
+    """"KEY=VALUE" -> (KEY, VALUE), the value read as JSON when it is JSON (numbers, [616, 1064],
+    true), else kept as a string ("+x-y-z")."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scene", nargs="?", help="DTU-layout or COLMAP scene folder (default: built-in synthetic scene)")
@@ -31,9 +44,21 @@ def main(argv=None):
     p.add_argument("--n-views", type=int, help="COLMAP scenes: that many uniformly sampled views")
     p.add_argument("--preset", default="quick", choices=sorted(PRESETS))
     p.add_argument("--iters", type=int, help="training iterations (every schedule scales with it)")
+    p.add_argument("--set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE", dest="settings",
+                   help="any TrainConfig setting by its dotted name, the value as JSON, e.g. confidence.tau=0.7 or "
+                        "propagation.iterations=4 (repeatable; applied after the other flags)")
     p.add_argument("--arch", default=None, help="auto|cpu|cuda|vulkan (default: DPGS_ARCH or auto)")
-    p.add_argument("--normals", help="normal-prior folder (default: the scene's normal/ folder, else "
-                                     "PatchMatch normals from the photos)")
+    p.add_argument("--normals", help="normal-prior folder, or 'patchmatch' for PatchMatch normals from the "
+                                     "photos (default: the scene's normal/ folder, else PatchMatch)")
+    p.add_argument("--normal-model", metavar="MODEL.onnx",
+                   help="normal prior from this ONNX estimator (needs onnxruntime: pip install \"dpgs-ti[onnx]\"); "
+                        "used instead of the scene's own normal/ folder, since you asked for it; not with "
+                        "--normals. Its maps are cached in SCENE/dpgs_cache/normal_model/")
+    p.add_argument("--normal-model-preset", default="generic", choices=list(NORMAL_MODEL_PRESETS),
+                   help="the estimator's input/output conventions (dpgs_ti/config.py NORMAL_MODEL_PRESETS)")
+    p.add_argument("--normal-model-set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE",
+                   help="a NormalModelConfig setting over the preset, e.g. input_size=[480,640] or axes=+x-y-z "
+                        "(repeatable)")
     p.add_argument("--init", default=None,
                    help="colmap-dense (PatchMatch fusion; default for a given scene) | colmap (sparse SIFT; "
                         "default for the built-in scene) | random | auto (colmap, else random, loudly) | PATH.ply")
@@ -47,10 +72,12 @@ def main(argv=None):
     ablation.add_argument("--no-opacity-decay", action="store_true", help="drop the opacity decay")
     ablation.add_argument("--no-dp", action="store_true", help="drop L_dp (confidence + propagation)")
     ablation.add_argument("--no-ds", action="store_true", help="drop L_ds (abnormal depth-edge smoothing)")
+    ablation.add_argument("--pgsr-multiview", action="store_true",
+                          help="PGSR's geometric + NCC multi-view losses (the benchmark's baseline; use with --no-dp)")
     args = p.parse_args(argv)
 
     from dpgs_ti import arch
-    from dpgs_ti.config import resolve
+    from dpgs_ti.config import dotted_overrides, resolve
     from dpgs_ti.pipeline import Interrupted, RunOptions, run_scene
 
     overrides = {}
@@ -67,21 +94,37 @@ def main(argv=None):
         loss["use_dp"] = False
     if args.no_ds:
         loss["use_ds"] = False
+    if args.pgsr_multiview:
+        loss["use_pgsr_multiview"] = True
     if loss:
         overrides["loss"] = loss
     if args.no_opacity_decay:
         overrides["densify"] = {"opacity_decay": False}
-    cfg = resolve(args.preset, overrides)
+    try:
+        cfg = resolve(args.preset, dotted_overrides(args.settings, overrides))
+    except ValueError as err:  # an unknown --set key, named
+        p.error(str(err))
+    if args.normal_model:  # bad settings fail here, before a default scene is generated
+        from dpgs_ti.config import normal_model_preset
+        from dpgs_ti.normal_model import check_config
+
+        try:
+            check_config(normal_model_preset(args.normal_model_preset, dict(args.normal_model_set)))
+        except ValueError as err:
+            p.error(str(err))
     arch.init(arch=args.arch)
     opts = RunOptions(scene=args.scene, out_dir=args.out, views=args.views, n_views=args.n_views,
-                      normals=args.normals, init=args.init, dtu_gt=args.dtu_gt, resume=args.resume,
+                      normals=args.normals, normal_model=args.normal_model,
+                      normal_model_preset=args.normal_model_preset,
+                      normal_model_overrides=dict(args.normal_model_set), init=args.init, dtu_gt=args.dtu_gt,
+                      resume=args.resume,
                       progress=not args.no_progress)
     try:
         metrics = run_scene(opts, cfg)
     except Interrupted as stop:
         print(stop, file=sys.stderr)
         return 130
-    except (FileNotFoundError, ValueError, IndexError) as err:
+    except (FileNotFoundError, ModuleNotFoundError, ValueError, IndexError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     ev = metrics["evaluation"]

@@ -223,13 +223,17 @@ def write_visualisations(out_dir, scan: int, points: np.ndarray, gt: DTUGroundTr
 
 def evaluate_dtu(mesh_world_mm: trimesh.Trimesh, gt_dir, scan: int, cull: str = CullConfig.default_protocol,
                  cameras=None, masks=None, cfg: DTUEvalConfig = DTUEvalConfig(),
-                 cull_cfg: CullConfig = CullConfig(), vis_dir=None, gt: DTUGroundTruth | None = None) -> dict:
+                 cull_cfg: CullConfig = CullConfig(), vis_dir=None, gt: DTUGroundTruth | None = None,
+                 details: bool = False) -> dict:
     """The DTU Chamfer distance of a mesh in world millimetres.
 
     gt_dir: SampleSet-layout folder; scan: DTU scan number. cull: 'none' | 'fatesgs' | 'sparserecon'
     (see culling.py), which needs the input views' cameras (world mm) and (H, W) bool masks.
     vis_dir: when given, error-coloured PLYs and a histogram are written there. gt: an already loaded
-    DTUGroundTruth (skips reading gt_dir).
+    DTUGroundTruth (skips reading gt_dir). details: also return the arrays behind the means:
+    "_points" (M, 3) mm, the culled and thinned mesh samples, and chamfer's "_in_obs_index" (which of
+    them were evaluated), "_dist_d2s" (their distances to the GT points), "_above" (the GT points
+    above the table) and "_dist_s2d" (those points' distances to the samples), all in mm.
     Returns {"accuracy", "completeness", "overall" (mm), "protocol", point counts, "seconds"}.
     """
     start = time.perf_counter()
@@ -243,7 +247,9 @@ def evaluate_dtu(mesh_world_mm: trimesh.Trimesh, gt_dir, scan: int, cull: str = 
     result = chamfer(thinned, gt, cfg)
     if vis_dir is not None:
         write_visualisations(vis_dir, scan, thinned, gt, result, cfg)
-    metrics = {k: v for k, v in result.items() if not k.startswith("_")}
+    metrics = {k: v for k, v in result.items() if details or not k.startswith("_")}
+    if details:
+        metrics["_points"] = thinned
     metrics.update({"protocol": cull, "scan": int(scan), "n_mesh_vertices": int(len(culled.vertices)),
                     "n_mesh_faces": int(len(culled.faces)), "n_sampled": int(len(sampled)),
                     "n_thinned": int(len(thinned)), "seconds": time.perf_counter() - start})

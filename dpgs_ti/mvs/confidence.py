@@ -18,79 +18,8 @@ import taichi as ti
 from dpgs_ti import arch
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import ConfidenceConfig
-from dpgs_ti.mvs.geometry import (PairArgs, apply_homography, bilinear, inside, pixel_ray, plane_homography,
-                                  project, signed_ncc)
+from dpgs_ti.mvs.geometry import PairArgs, patch_ncc, plane_homography, reprojection_error
 from dpgs_ti.mvs.priors import ViewPriors, check_view
-
-
-@ti.func
-def _reprojection_error(depth: ti.template(), rs: ti.i32, ss: ti.i32, x: ti.i32, y: ti.i32,
-                        K_r: ti.math.mat3, K_r_inv: ti.math.mat3, K_s: ti.math.mat3, R_rs: ti.math.mat3,
-                        t_rs: ti.math.vec3, R_sr: ti.math.mat3, t_sr: ti.math.vec3,
-                        src_h: ti.i32, src_w: ti.i32, min_z: float):
-    """Forward-backward reprojection error of reference pixel (x, y) in pixels; -1 when invalid."""
-    error = -1.0
-    d = depth[rs, y, x]
-    if d > min_z:
-        X_s = R_rs @ (d * pixel_ray(K_r_inv, x, y)) + t_rs
-        if X_s[2] > min_z:
-            p_s = project(K_s, X_s)
-            if inside(p_s, src_h, src_w):
-                z_s = bilinear(depth, ss, p_s, src_h, src_w)
-                if z_s > min_z:
-                    X_r = R_sr @ (X_s * (z_s / X_s[2])) + t_sr
-                    if X_r[2] > min_z:
-                        error = (project(K_r, X_r) - ti.math.vec2(x, y)).norm()
-    return error
-
-
-@ti.func
-def _warp_inside(H: ti.math.mat3, x, y, src_h: ti.i32, src_w: ti.i32) -> bool:
-    h = apply_homography(H, x, y)
-    return h[2] > 0.0 and inside(ti.math.vec2(h[0], h[1]) / h[2], src_h, src_w)
-
-
-@ti.func
-def _patch_ncc(grey: ti.template(), rv: ti.i32, sv: ti.i32, x: ti.i32, y: ti.i32, H: ti.math.mat3,
-               ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32, radius: ti.i32, eps: float):
-    """Signed NCC of the (2 radius + 1)^2 patch around (x, y) against its homography warp; -2 when
-    the patch leaves an image or the warp goes behind the source camera.
-
-    Only the 4 corners are tested: the homogeneous scale is affine in (x, y), so it is positive
-    over the patch when it is at the corners, and then the warp maps the square into the convex
-    hull of the warped corners, inside the (convex) image when they are."""
-    ncc = -2.0
-    lo_x, hi_x, lo_y, hi_y = x - radius, x + radius, y - radius, y + radius
-    if lo_x >= 0 and hi_x < ref_w and lo_y >= 0 and hi_y < ref_h \
-            and _warp_inside(H, lo_x, lo_y, src_h, src_w) and _warp_inside(H, hi_x, lo_y, src_h, src_w) \
-            and _warp_inside(H, lo_x, hi_y, src_h, src_w) and _warp_inside(H, hi_x, hi_y, src_h, src_w):
-        # Sums of values relative to the patch centres: variances are shift-invariant, and in
-        # float32 raw sums would cancel to noise on a flat (textureless) patch.
-        centre = apply_homography(H, x, y)
-        r_c = grey[rv, y, x]
-        s_c = bilinear(grey, sv, ti.math.vec2(centre[0], centre[1]) / centre[2], src_h, src_w)
-        sum_r = 0.0
-        sum_s = 0.0
-        sum_rr = 0.0
-        sum_ss = 0.0
-        sum_rs = 0.0
-        step_x = ti.math.vec3(H[0, 0], H[1, 0], H[2, 0])  # the warp is linear in homogeneous coordinates
-        step_y = ti.math.vec3(H[0, 1], H[1, 1], H[2, 1])
-        row_start = apply_homography(H, lo_x, lo_y)
-        for dy in range(-radius, radius + 1):
-            h = row_start
-            for dx in range(-radius, radius + 1):
-                r = grey[rv, y + dy, x + dx] - r_c
-                s = bilinear(grey, sv, ti.math.vec2(h[0], h[1]) / h[2], src_h, src_w) - s_c
-                sum_r += r
-                sum_s += s
-                sum_rr += r * r
-                sum_ss += s * s
-                sum_rs += r * s
-                h += step_x
-            row_start += step_y
-        ncc = signed_ncc(sum_r, sum_s, sum_rr, sum_ss, sum_rs, (2 * radius + 1) ** 2, eps)
-    return ncc
 
 
 @ti.kernel
@@ -104,14 +33,14 @@ def _confidence_pass(depth: ti.template(), normal: ti.template(), dist: ti.templ
     for y, x in ti.ndrange(ref_h, ref_w):
         geo = 0.0
         pho = 0.0
-        error = _reprojection_error(depth, rs, ss, x, y, K_r, K_r_inv, K_s, R_rs, t_rs, R_sr, t_sr,
-                                    src_h, src_w, min_z)
+        error = reprojection_error(depth, rs, ss, x, y, K_r, K_r_inv, K_s, R_rs, t_rs, R_sr, t_sr,
+                                   src_h, src_w, min_z)
         if error >= 0.0 and error <= max_error:
             geo = ti.exp(-error)
             plane_d = dist[rs, y, x]
             if plane_d > 0.0:
                 H = plane_homography(K_s, R_rs, t_rs, normal[rs, y, x] / plane_d, K_r_inv)
-                ncc = _patch_ncc(grey, rv, sv, x, y, H, ref_h, ref_w, src_h, src_w, radius, eps)
+                ncc = patch_ncc(grey, rv, sv, x, y, H, ref_h, ref_w, src_h, src_w, radius, eps)
                 pho = ti.min(ti.max(ncc, 0.0), 1.0)
         c = geo * pho
         if first != 0 or c > conf[y, x]:

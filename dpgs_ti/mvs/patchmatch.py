@@ -4,8 +4,8 @@ prior from the photos themselves [data §3 item 2; issue 8].
 Per reference view every pixel carries a plane of its own camera frame: a z-depth D (the pixel's
 point is D * ray, ray the z = 1 ray) and a unit normal n facing the camera (n . ray < 0). Its
 matching cost is 1 - NCC of the 7x7 grey patch around the pixel against each source view, sampled
-through the plane-induced homography (the confidence map's ``_patch_ncc`` and
-``geometry.plane_homography``), clamped to [0, ``max_cost``]; the aggregated cost is the mean of the
+through the plane-induced homography (``geometry.patch_ncc`` and ``geometry.plane_homography``, as the
+confidence map), clamped to [0, ``max_cost``]; the aggregated cost is the mean of the
 ``top_k`` lowest source costs. A patch that leaves an image costs ``max_cost``.
 
 1. Random initialisation: D uniform in the view's depth range, n uniform on the hemisphere facing
@@ -29,8 +29,7 @@ import taichi.math as tm
 from dpgs_ti import arch
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import PatchMatchConfig
-from dpgs_ti.mvs.confidence import _patch_ncc
-from dpgs_ti.mvs.geometry import mat3, pixel_ray, plane_homography, relative_pose, vec3
+from dpgs_ti.mvs.geometry import mat3, patch_ncc, pixel_ray, plane_homography, relative_pose, vec3
 from dpgs_ti.mvs.priors import GREY_WEIGHTS
 
 MAX_SOURCES = 4  # source views per reference view (the top-k insertion list is unrolled to this)
@@ -130,8 +129,8 @@ class PatchMatchStereo:
             for s in range(n_src):
                 H = plane_homography(self.src_K[s], self.src_R[s], self.src_t[s], n / dist, K_r_inv)
                 size = self.src_size[s]
-                ncc = _patch_ncc(self.grey, rv, self.src_view[s], x, y, H, ref_h, ref_w, size[0], size[1],
-                                 radius, eps)
+                ncc = patch_ncc(self.grey, rv, self.src_view[s], x, y, H, ref_h, ref_w, size[0], size[1],
+                                radius, eps)
                 c = max_cost
                 if ncc >= -1.0:
                     c = ti.min(1.0 - ncc, max_cost)

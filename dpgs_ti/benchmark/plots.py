@@ -1,0 +1,100 @@
+"""Figures of the benchmark report (matplotlib, Agg): a Chamfer bar chart per scene and the
+full method's error maps of its best and worst scene."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+MAX_MAP_POINTS = 150_000  # points drawn per error-map panel (a seeded random subset beyond that)
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def chamfer_bars(results, scene: str, path: Path):
+    """Overall CD of every method with runs on ``scene``: bar = mean over seeds, error bar = sample
+    std, dots = the seeds. Nothing is written when the scene has no finished run."""
+    methods = [m for m in results.plan.methods if not m.same_as]
+    values = {m.name: [results.value(scene, m.name, s, "overall") for s in results.plan.seeds] for m in methods}
+    values = {k: [v for v in vs if v is not None and np.isfinite(v)] for k, vs in values.items()}
+    values = {k: vs for k, vs in values.items() if vs}
+    if not values:
+        return None
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(1.0 + 0.8 * len(values), 3.6))
+    x = np.arange(len(values))
+    means = [np.mean(vs) for vs in values.values()]
+    stds = [np.std(vs, ddof=1) if len(vs) > 1 else 0.0 for vs in values.values()]
+    ax.bar(x, means, yerr=stds, capsize=4, color="#7aa6c2", edgecolor="#2b5d7d")
+    for i, vs in enumerate(values.values()):
+        ax.scatter(np.full(len(vs), i), vs, color="k", s=10, zorder=3)
+    ax.set_xticks(x, list(values), rotation=45, ha="right")
+    ax.set_ylabel("overall Chamfer distance (mm)")
+    ax.set_title(f"{scene}: mean ± std over seeds (dots: seeds)")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def error_map(run_folder: Path, path: Path) -> dict:
+    """Re-evaluate a finished run's mesh.ply exactly as run_scene did (its views, training
+    resolution, culling protocol and evaluation settings) and draw a top-down map: evaluated mesh
+    samples coloured by their distance to the ground truth, ground-truth points by their distance to
+    the samples. Returns the recomputed {"accuracy", "completeness", "overall"} (mm)."""
+    import trimesh
+
+    from dpgs_ti.config import CullConfig, DTUEvalConfig, override
+    from dpgs_ti.evaluation.dtu import evaluate_dtu, load_ground_truth
+    from dpgs_ti.pipeline import training_downscale
+    from scenes.load import load_scene
+
+    run_folder = Path(run_folder)
+    metrics = json.loads((run_folder / "metrics.json").read_text())
+    ev, cfg = metrics.get("evaluation"), metrics["config"]
+    if not ev:
+        raise ValueError(f"{run_folder}: the run has no DTU evaluation to map")
+    folder = Path(metrics["scene"])
+    probe = load_scene(folder, views=metrics["views"])
+    downscale = training_downscale(probe.views[0].camera.width, cfg["resolution"][0])
+    scene = load_scene(folder, views=metrics["views"], downscale=downscale) if downscale > 1 else probe
+    masks = [v.mask for v in scene.views] if all(v.mask is not None for v in scene.views) else None
+    eval_cfg = override(DTUEvalConfig(), cfg["dtu_eval"])
+    gt = load_ground_truth(folder, ev["scan"], eval_cfg)
+    mesh = trimesh.load(run_folder / "mesh.ply", process=False)
+    result = evaluate_dtu(mesh, folder, ev["scan"], cull=ev["protocol"], cameras=scene.cameras, masks=masks,
+                          cfg=eval_cfg, cull_cfg=override(CullConfig(), cfg["cull"]), gt=gt, details=True)
+    panels = [("accuracy: mesh samples -> GT", result["_points"][result["_in_obs_index"]], result["_dist_d2s"]),
+              ("completeness: GT -> mesh samples", gt.points[result["_above"]], result["_dist_s2d"])]
+    plt = _pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5), sharex=True, sharey=True)
+    rng = np.random.default_rng(0)
+    for ax, (title, points, dist) in zip(axes, panels):
+        if len(points) > MAX_MAP_POINTS:
+            pick = rng.choice(len(points), MAX_MAP_POINTS, replace=False)
+            points, dist = points[pick], dist[pick]
+        order = np.argsort(points[:, 2])  # higher points drawn last: a view from above
+        shown = ax.scatter(points[order, 0], points[order, 1], c=np.clip(dist[order], 0, eval_cfg.visualize_threshold),
+                           s=0.5, cmap="inferno", vmin=0, vmax=eval_cfg.visualize_threshold)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_title(title)
+    fig.colorbar(shown, ax=axes, label=f"distance (mm, clipped at {eval_cfg.visualize_threshold:g})")
+    fig.suptitle(f"{run_folder.parent.parent.name} / {run_folder.parent.name} / {run_folder.name}: accuracy "
+                 f"{result['accuracy']:.3f}, completeness {result['completeness']:.3f}, overall "
+                 f"{result['overall']:.3f} mm ({ev['protocol']} culling)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return {k: result[k] for k in ("accuracy", "completeness", "overall")}
