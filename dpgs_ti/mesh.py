@@ -280,6 +280,15 @@ def _vertex_keys(verts: np.ndarray, vol: np.ndarray) -> tuple[np.ndarray, np.nda
     return local, np.column_stack([lower, kind])
 
 
+def triangle_cells(verts: np.ndarray, tris: np.ndarray, n_cells: tuple) -> np.ndarray:
+    """(T, 3) int index of the marching-cubes cell of each triangle (verts (V, 3) in voxel units,
+    tris (T, 3), n_cells the cell grid's shape): the floor of its centroid. A triangle that lies in
+    a cell face (every vertex on an edge of that face) has an integer coordinate there and is
+    shared by the two cells; on the grid's upper boundary only the lower one exists, so clip."""
+    cell = np.floor(verts[tris].mean(axis=1)).astype(np.int64)
+    return np.minimum(cell, np.asarray(n_cells, dtype=np.int64) - 1)
+
+
 def extract_mesh(volume: TSDFVolume, cfg: TSDFConfig = TSDFConfig()) -> trimesh.Trimesh:
     """Marching cubes of the TSDF's zero level, then the component filter.
 
@@ -307,7 +316,7 @@ def extract_mesh(volume: TSDFVolume, cfg: TSDFConfig = TSDFConfig()) -> trimesh.
             cell_observed &= observed[o[0]: o[0] + vol.shape[0] - 1, o[1]: o[1] + vol.shape[1] - 1,
                                       o[2]: o[2] + vol.shape[2] - 1]
         verts, tris, _, _ = marching_cubes(vol, 0.0)
-        cell = np.floor(verts[tris].mean(axis=1)).astype(np.int64)
+        cell = triangle_cells(verts, tris, cell_observed.shape)
         tris = tris[cell_observed[cell[:, 0], cell[:, 1], cell[:, 2]]]
         if len(tris) == 0:
             continue

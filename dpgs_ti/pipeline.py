@@ -221,10 +221,10 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
             record = trainer.step()
             losses = record.losses
             bar.update(1)
-            bar.set_postfix_str(
-                f"loss {losses['total']:.4f} rgb {losses['rgb']:.4f} dp {losses.get('dp', 0):.4f} "
-                f"ds {losses.get('ds', 0):.5f} n {losses.get('normal', 0):.4f} psnr {losses['psnr']:.2f} "
-                f"G {record.gaussians}", refresh=False)
+            terms = " ".join(f"{name} {losses[name]:.4g}" for name in ("rgb", "dp", "ds", "normal", "geo", "ncc")
+                             if name in losses)
+            bar.set_postfix_str(f"loss {losses['total']:.4f} {terms} psnr {losses['psnr']:.2f} G {record.gaussians}",
+                                refresh=False)
             if cfg.checkpoint_interval > 0 and trainer.iteration % cfg.checkpoint_interval == 0:
                 _save(trainer, checkpoint)
             if interrupted:

@@ -2,10 +2,11 @@
 
 import numpy as np
 import pytest
+from skimage.measure import marching_cubes
 
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import TSDFConfig, tsdf_preset
-from dpgs_ti.mesh import extract_mesh, filter_components, fuse_tsdf, mesh_to_world
+from dpgs_ti.mesh import extract_mesh, filter_components, fuse_tsdf, mesh_to_world, triangle_cells
 
 RADIUS = 0.5
 CFG = TSDFConfig(voxel_size=0.02, sdf_trunc=0.08, keep_components=0, min_component_faces=1)
@@ -170,6 +171,19 @@ def test_unobserved_cells_make_no_faces():
     mesh = extract_mesh(volume, CFG)
     uv, _ = cams[0].project(mesh.vertices)
     assert len(mesh.faces) > 200 and uv[:, 0].max() < 40.5
+
+
+def test_triangles_in_the_upper_boundary_face_keep_their_cell():
+    # One cell whose sign pattern makes marching cubes put a triangle in the face z = 1 (found by
+    # search): its centroid has z = 1 exactly, one past the last cell; it belongs to cell (0, 0, 0).
+    vol = np.array([1, -1, -1, 1, -1, 1, -1, -1], dtype=np.float32).reshape(2, 2, 2)
+    verts, tris, _, _ = marching_cubes(vol, 0.0)
+    centroids = verts[tris].mean(axis=1)
+    assert (centroids == 1.0).any(), "the fixture no longer has a face-lying triangle"
+    assert (triangle_cells(verts, tris, (1, 1, 1)) == 0).all()
+    # interior triangles keep the floor of their centroid
+    inside = np.array([[0.2, 1.4, 2.7], [0.6, 1.5, 2.2], [0.4, 1.1, 2.9]])
+    assert triangle_cells(inside, np.array([[0, 1, 2]]), (4, 4, 4)).tolist() == [[0, 1, 2]]
 
 
 def test_component_filter():

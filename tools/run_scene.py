@@ -67,7 +67,7 @@ def main(argv=None):
     p.add_argument("--seed", type=int, help="random seed")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    ablation = p.add_argument_group("ablations (the paper's Table 4)")
+    ablation = p.add_argument_group("ablations (the paper's Table 4) and the PGSR-style baseline")
     ablation.add_argument("--no-normal-loss", action="store_true", help="drop L_normal")
     ablation.add_argument("--no-opacity-decay", action="store_true", help="drop the opacity decay")
     ablation.add_argument("--no-dp", action="store_true", help="drop L_dp (confidence + propagation)")
