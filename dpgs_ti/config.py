@@ -512,7 +512,8 @@ class SyntheticTntConfig:
 class TSDFConfig:
     """Block-sparse TSDF fusion with Open3D's per-voxel rule and its mesh clean-up [eval §4.1].
 
-    Defaults are PGSR's DTU settings; ``TSDF_PRESETS`` names the 2DGS ones."""
+    Defaults are PGSR's DTU settings except the component filter; ``TSDF_PRESETS`` names PGSR's
+    exact protocol and the 2DGS ones."""
 
     voxel_size: float = 0.002  # PGSR render.py --voxel_size 0.002 (DTU, unit sphere) [eval §4.1]
     sdf_trunc: float = 0.008  # PGSR sdf_trunc = 4 * voxel_size [eval §4.1]
@@ -522,15 +523,24 @@ class TSDFConfig:
     max_voxels: int = 200_000_000  # refuse to allocate more voxels than this (memory bound)
     level_margin: float = 1e-3  # |tsdf| below this is pushed off the iso-level so vertices sit strictly
     #                             inside grid edges (exact vertex sharing between chunks)
-    keep_components: int = 1  # keep the k largest edge-connected components (2DGS/PGSR num_cluster 1); 0 = all
-    min_component_faces: int = 50  # floor of post_process_mesh's cluster filter (2DGS/PGSR) [eval §4.1]
+    # Component filter: every edge-connected component of at least 500 faces (SparseRecon's rule).
+    # 2DGS/PGSR keep only the largest (num_cluster 1, floor 50; preset "pgsr_dtu"), which deletes
+    # whole objects of a multi-object scene [eval §4.1, §4.2]. keep_components = k > 0 keeps the k
+    # largest; 0 keeps all that pass the floor.
+    keep_components: int = 0
+    min_component_faces: int = 500
 
 
 TSDF_PRESETS = {
-    "pgsr_dtu": {},  # voxel 0.002, sdf_trunc 4 voxels, max_depth 5.0 [eval §1.4, §4.1]
-    "2dgs_dtu": {"voxel_size": 0.004, "sdf_trunc": 0.016, "depth_trunc": 3.0},  # 2DGS scripts/dtu_eval.py [eval §1.4]
-    "2dgs_tnt": {"voxel_size": 0.004, "sdf_trunc": 0.016, "depth_trunc": 3.0},  # Barn, Caterpillar, Ignatius, Truck [eval §1.5]
-    "2dgs_tnt_large": {"voxel_size": 0.006, "sdf_trunc": 0.024, "depth_trunc": 4.5},  # large TNT scenes [eval §1.5]
+    # voxel 0.002, sdf_trunc 4 voxels, max_depth 5.0, largest component only [eval §1.4, §4.1]
+    "pgsr_dtu": {"keep_components": 1, "min_component_faces": 50},
+    # 2DGS's scripts also keep the largest component only (num_cluster 1) [eval §1.4, §1.5, §4.1]
+    "2dgs_dtu": {"voxel_size": 0.004, "sdf_trunc": 0.016, "depth_trunc": 3.0,  # 2DGS scripts/dtu_eval.py
+                 "keep_components": 1, "min_component_faces": 50},
+    "2dgs_tnt": {"voxel_size": 0.004, "sdf_trunc": 0.016, "depth_trunc": 3.0,  # Barn, Caterpillar, Ignatius, Truck
+                 "keep_components": 1, "min_component_faces": 50},
+    "2dgs_tnt_large": {"voxel_size": 0.006, "sdf_trunc": 0.024, "depth_trunc": 4.5,  # large TNT scenes
+                       "keep_components": 1, "min_component_faces": 50},
 }
 
 

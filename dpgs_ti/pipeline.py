@@ -113,6 +113,22 @@ def run_normal_model(opts: RunOptions, scene, probe, folder: Path, out_dir: Path
     return run
 
 
+def load_training_views(folder: Path, views, n_views, cfg: TrainConfig, normals: str | None):
+    """(scene at the training resolution with the ``normals`` prior folder, the same views at full
+    size, the integer downscale between them)."""
+    from scenes.load import load_scene
+
+    probe = load_scene(folder, views=views, n_views=n_views, downscale=1, normals=None)
+    native = probe.views[0].camera.width
+    downscale = training_downscale(native, cfg.resolution[0])
+    if downscale > 1 and native % downscale:
+        raise ValueError(f"scene images are {native} px wide; the training width {cfg.resolution[0]} needs an "
+                         f"integer downscale of it (got {native / cfg.resolution[0]:.3f})")
+    scene = load_scene(folder, views=views, n_views=n_views, downscale=downscale, normals=normals) \
+        if (downscale > 1 or normals) else probe
+    return scene, probe, downscale
+
+
 def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
     """Load (or, for the default, generate) the scene at the training resolution, with its normal
     prior (choose_normal_prior). Fails before any training work with a message naming the bad input."""
@@ -139,14 +155,7 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
         views = DEFAULT_VIEWS
     prior = choose_normal_prior(opts, folder)
     normals = {"given": opts.normals, "scene": "normal"}.get(prior)
-    probe = load_scene(folder, views=views, n_views=opts.n_views, downscale=1, normals=None)
-    native = probe.views[0].camera.width
-    downscale = training_downscale(native, cfg.resolution[0])
-    if downscale > 1 and native % downscale:
-        raise ValueError(f"scene images are {native} px wide; the training width {cfg.resolution[0]} needs an "
-                         f"integer downscale of it (got {native / cfg.resolution[0]:.3f})")
-    scene = load_scene(folder, views=views, n_views=opts.n_views, downscale=downscale, normals=normals) \
-        if (downscale > 1 or normals) else probe
+    scene, probe, downscale = load_training_views(folder, views, opts.n_views, cfg, normals)
     if len(scene.views) < 2:
         raise ValueError(f"scene {folder}: {len(scene.views)} view(s) selected; DP-GS needs at least 2")
     model_run = None
@@ -238,21 +247,36 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
 
 
 # -- stage 3: mesh --------------------------------------------------------------------------------
-def extract_mesh(trainer, scene, cfg: TrainConfig):
-    """TSDF fusion of the training views' unbiased depths (unit frame), mapped to the world frame."""
+def extract_mesh(render_view, cameras, scene, cfg: TrainConfig):
+    """TSDF fusion of the training views' unbiased depths (unit frame), mapped to the world frame.
+
+    render_view(v) -> the outputs of view v as numpy (alpha, depth in unit-sphere units, color);
+    cameras: the views' unit-frame cameras."""
     from dpgs_ti.mesh import extract_mesh as marching_cubes
     from dpgs_ti.mesh import fuse_tsdf
 
     depths, colors = [], []
-    for v in range(trainer.n_views):
-        out = trainer.render_view(v)
+    for v in range(len(cameras)):
+        out = render_view(v)
         depths.append(np.where(out["alpha"] > 0.5, out["depth"], 0.0))
         colors.append(np.clip(out["color"], 0.0, 1.0))
     masks = [view.mask for view in scene.views] if all(view.mask is not None for view in scene.views) else None
-    volume = fuse_tsdf(depths, trainer.cameras, colors=colors, masks=masks, cfg=cfg.tsdf)
+    volume = fuse_tsdf(depths, cameras, colors=colors, masks=masks, cfg=cfg.tsdf)
     mesh = marching_cubes(volume, cfg.tsdf)
     mesh.vertices = scene.to_world(mesh.vertices)
     return mesh
+
+
+# -- stage 4: evaluation --------------------------------------------------------------------------
+def evaluate_mesh(mesh, scene, gt, cfg: TrainConfig) -> dict:
+    """DTU Chamfer of the world-frame mesh against gt = (gt_dir, scan), culled with the default
+    protocol when every view has a mask (else none)."""
+    from dpgs_ti.evaluation.dtu import evaluate_dtu
+
+    masks = [v.mask for v in scene.views] if all(v.mask is not None for v in scene.views) else None
+    protocol = cfg.cull.default_protocol if masks is not None else "none"
+    return evaluate_dtu(mesh, gt[0], gt[1], cull=protocol, cameras=scene.cameras, masks=masks,
+                        cfg=cfg.dtu_eval, cull_cfg=cfg.cull)
 
 
 # -- stage 5: pictures ----------------------------------------------------------------------------
@@ -368,20 +392,15 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     done = trainer.iteration - start_iteration
 
     t = time.perf_counter()
-    mesh = extract_mesh(trainer, scene, cfg)
+    mesh = extract_mesh(trainer.render_view, trainer.cameras, scene, cfg)
     mesh.export(out_dir / "mesh.ply")
     write_gaussians_ply(out_dir / "gaussians.ply", to_world(trainer.store.get_params(), scene.scale_mat))
     timings["mesh_s"] = time.perf_counter() - t
 
     evaluation = None
     if gt is not None:
-        from dpgs_ti.evaluation.dtu import evaluate_dtu
-
         t = time.perf_counter()
-        masks = [v.mask for v in scene.views] if all(v.mask is not None for v in scene.views) else None
-        protocol = cfg.cull.default_protocol if masks is not None else "none"
-        evaluation = evaluate_dtu(mesh, gt[0], gt[1], cull=protocol, cameras=scene.cameras, masks=masks,
-                                  cfg=cfg.dtu_eval, cull_cfg=cfg.cull)
+        evaluation = evaluate_mesh(mesh, scene, gt, cfg)
         timings["eval_s"] = time.perf_counter() - t
 
     t = time.perf_counter()

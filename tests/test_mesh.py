@@ -220,6 +220,8 @@ def test_presets():
     assert tsdf_preset("2dgs_dtu").voxel_size == 0.004 and tsdf_preset("2dgs_dtu").depth_trunc == 3.0
     pgsr = tsdf_preset("pgsr_dtu")
     assert pgsr.voxel_size == 0.002 and pgsr.sdf_trunc == pytest.approx(4 * pgsr.voxel_size)
+    assert (pgsr.keep_components, pgsr.min_component_faces) == (1, 50)  # the published largest-only filter
+    assert (TSDFConfig().keep_components, TSDFConfig().min_component_faces) == (0, 500)  # every object
     with pytest.raises(ValueError, match="unknown TSDF preset"):
         tsdf_preset("nope")
 

@@ -6,6 +6,7 @@ Few Trainers are built on purpose: each new set of fields compiles every kernel 
 
 import dataclasses
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -187,3 +188,27 @@ def test_bad_scene_inputs_fail_before_any_work(tmp_path, tiny_scene):
     with pytest.raises(ValueError, match="at least 2"):
         run_scene(RunOptions(scene=str(folder), views=(22,), out_dir=str(tmp_path / "o2")), tiny_config())
     assert not (tmp_path / "o2" / "checkpoint.npz").exists()
+
+
+def test_remesh_reproduces_the_run_then_changes_only_the_mesh(finished_run, tmp_path):
+    from dpgs_ti.remesh import remesh_run
+
+    out, metrics = finished_run
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    cache = {}
+    same = remesh_run(run, {}, cache=cache)  # the run's own settings: its mesh and numbers again
+    assert same["mesh"] == metrics["mesh"]
+    for key in ("accuracy", "completeness", "overall"):
+        assert same["evaluation"][key] == pytest.approx(metrics["evaluation"][key], rel=1e-9)
+    largest = remesh_run(run, {"keep_components": 1, "min_component_faces": 1}, cache=cache)
+    mesh = trimesh.load(run / "mesh.ply")
+    assert len(mesh.split(only_watertight=False)) == 1 and len(mesh.faces) == largest["mesh"]["faces"]
+    assert largest["mesh"]["faces"] <= metrics["mesh"]["faces"]
+    assert largest["remeshed"]["previous"]["evaluation"]["overall"] == metrics["evaluation"]["overall"]
+    assert largest["config"]["tsdf"]["keep_components"] == 1
+    assert json.loads((run / "metrics.json").read_text())["remeshed"]["changes"] == {"keep_components": 1,
+                                                                                    "min_component_faces": 1}
+    (run / "checkpoint.npz").unlink()
+    with pytest.raises(FileNotFoundError, match="checkpoint.npz"):
+        remesh_run(run, {}, cache=cache)
