@@ -263,7 +263,9 @@ def extract_mesh(render_view, cameras, scene, cfg: TrainConfig):
     masks = [view.mask for view in scene.views] if all(view.mask is not None for view in scene.views) else None
     volume = fuse_tsdf(depths, cameras, colors=colors, masks=masks, cfg=cfg.tsdf)
     mesh = marching_cubes(volume, cfg.tsdf)
-    mesh.vertices = scene.to_world(mesh.vertices)
+    # mesh.ply stores float32 vertices: round to them, so that the evaluation here and any later
+    # evaluation of the file see the same mesh (the evaluator's thinning is not continuous)
+    mesh.vertices = scene.to_world(mesh.vertices).astype(np.float32).astype(np.float64)
     return mesh
 
 

@@ -276,13 +276,13 @@ def test_tiny_suite_on_a_two_worker_dask_cluster(tmp_path):
             assert (run.folder / "run.log").read_text().count("\n# ") == 1  # trained exactly once
         saved = json.loads((tmp_path / "results.json").read_text())
         assert {r["method"] for r in saved["runs"]} == {"rgb", "full"}
-        # the error map re-evaluates the run's mesh as run_scene did: the same numbers up to mesh.ply's
-        # float32 vertices (measured 3e-8 mm)
+        # the error map re-evaluates the run's mesh.ply as run_scene did: the same numbers, since
+        # run_scene evaluates the float32 vertices it writes
         full = plan.run_for("textured_object", "full", 0)
         again = plots.error_map(full.folder, tmp_path / "map.png")
         evaluation = json.loads((full.folder / "metrics.json").read_text())["evaluation"]
         for key in ("accuracy", "completeness", "overall"):
-            assert again[key] == pytest.approx(evaluation[key], abs=1e-6), key
+            assert again[key] == pytest.approx(evaluation[key], rel=1e-12), key
         assert (tmp_path / "map.png").stat().st_size > 0
         for record in saved["runs"]:
             assert record["status"] == "finished" and record["iterations"] == 20
