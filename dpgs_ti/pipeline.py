@@ -270,15 +270,27 @@ def extract_mesh(render_view, cameras, scene, cfg: TrainConfig):
 
 
 # -- stage 4: evaluation --------------------------------------------------------------------------
-def evaluate_mesh(mesh, scene, gt, cfg: TrainConfig) -> dict:
-    """DTU Chamfer of the world-frame mesh against gt = (gt_dir, scan), culled with the default
-    protocol when every view has a mask (else none)."""
+def evaluate_mesh(mesh, scene, source, cfg: TrainConfig, **options) -> dict:
+    """DTU Chamfer of the world-frame mesh against source = (gt_dir, scan), culled with the default
+    protocol when every view has a mask (else none). options go to evaluate_dtu (gt, details)."""
     from dpgs_ti.evaluation.dtu import evaluate_dtu
 
     masks = [v.mask for v in scene.views] if all(v.mask is not None for v in scene.views) else None
     protocol = cfg.cull.default_protocol if masks is not None else "none"
-    return evaluate_dtu(mesh, gt[0], gt[1], cull=protocol, cameras=scene.cameras, masks=masks,
-                        cfg=cfg.dtu_eval, cull_cfg=cfg.cull)
+    return evaluate_dtu(mesh, source[0], source[1], cull=protocol, cameras=scene.cameras, masks=masks,
+                        cfg=cfg.dtu_eval, cull_cfg=cfg.cull, **options)
+
+
+def load_run_config(out_dir) -> TrainConfig:
+    """The resolved TrainConfig that a run folder's config.json (written by run_scene) records."""
+    from dpgs_ti.config import override
+
+    path = Path(out_dir) / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{out_dir}: no config.json (not a run_scene output folder)")
+    data = json.loads(path.read_text())
+    data["resolution"] = tuple(data["resolution"])
+    return override(TrainConfig(), data)
 
 
 # -- stage 5: pictures ----------------------------------------------------------------------------

@@ -12,7 +12,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from dpgs_ti.config import TrainConfig, as_dict, override
+from dpgs_ti.config import as_dict, override
 
 
 @dataclass
@@ -22,16 +22,6 @@ class _Rendering:
 
     store: object
     renderer: object
-
-
-def run_config(out_dir: Path) -> TrainConfig:
-    """The resolved TrainConfig a run folder's config.json records."""
-    path = Path(out_dir) / "config.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{out_dir}: no config.json (not a run_scene output folder)")
-    data = json.loads(path.read_text())
-    data["resolution"] = tuple(data["resolution"])
-    return override(TrainConfig(), data)
 
 
 def _write_atomically(path: Path, write):
@@ -48,7 +38,8 @@ def remesh_run(out_dir, tsdf_changes: dict, dtu_gt=None, cache: dict | None = No
     ``cache`` (a dict the caller keeps) reuses the Taichi fields between runs of one image size.
     Returns the updated metrics. mesh.ply and metrics.json are replaced atomically."""
     from dpgs_ti.io.checkpoint import load_checkpoint
-    from dpgs_ti.pipeline import RunOptions, evaluate_mesh, extract_mesh, find_dtu_ground_truth, load_training_views
+    from dpgs_ti.pipeline import (RunOptions, evaluate_mesh, extract_mesh, find_dtu_ground_truth, load_run_config,
+                                  load_training_views)
     from dpgs_ti.render import Renderer
     from fields.gaussians import GaussianStore
 
@@ -57,7 +48,7 @@ def remesh_run(out_dir, tsdf_changes: dict, dtu_gt=None, cache: dict | None = No
         if not (out_dir / name).is_file():
             raise FileNotFoundError(f"{out_dir}: no {name} (the run has not finished)")
     metrics = json.loads((out_dir / "metrics.json").read_text())
-    trained = run_config(out_dir)
+    trained = load_run_config(out_dir)
     cfg = override(trained, {"tsdf": tsdf_changes})
     folder = Path(metrics["scene"])
     scene, _, _ = load_training_views(folder, metrics["views"], None, cfg, normals=None)

@@ -54,26 +54,21 @@ def error_map(run_folder: Path, path: Path) -> dict:
     the samples. Returns the recomputed {"accuracy", "completeness", "overall"} (mm)."""
     import trimesh
 
-    from dpgs_ti.config import CullConfig, DTUEvalConfig, override
-    from dpgs_ti.evaluation.dtu import evaluate_dtu, load_ground_truth
-    from dpgs_ti.pipeline import training_downscale
-    from scenes.load import load_scene
+    from dpgs_ti.evaluation.dtu import load_ground_truth
+    from dpgs_ti.pipeline import evaluate_mesh, load_run_config, load_training_views
 
     run_folder = Path(run_folder)
     metrics = json.loads((run_folder / "metrics.json").read_text())
-    ev, cfg = metrics.get("evaluation"), metrics["config"]
+    ev = metrics.get("evaluation")
     if not ev:
         raise ValueError(f"{run_folder}: the run has no DTU evaluation to map")
+    cfg = load_run_config(run_folder)
     folder = Path(metrics["scene"])
-    probe = load_scene(folder, views=metrics["views"])
-    downscale = training_downscale(probe.views[0].camera.width, cfg["resolution"][0])
-    scene = load_scene(folder, views=metrics["views"], downscale=downscale) if downscale > 1 else probe
-    masks = [v.mask for v in scene.views] if all(v.mask is not None for v in scene.views) else None
-    eval_cfg = override(DTUEvalConfig(), cfg["dtu_eval"])
+    scene, _, _ = load_training_views(folder, metrics["views"], None, cfg, normals=None)
+    eval_cfg = cfg.dtu_eval
     gt = load_ground_truth(folder, ev["scan"], eval_cfg)
     mesh = trimesh.load(run_folder / "mesh.ply", process=False)
-    result = evaluate_dtu(mesh, folder, ev["scan"], cull=ev["protocol"], cameras=scene.cameras, masks=masks,
-                          cfg=eval_cfg, cull_cfg=override(CullConfig(), cfg["cull"]), gt=gt, details=True)
+    result = evaluate_mesh(mesh, scene, (folder, ev["scan"]), cfg, gt=gt, details=True)
     panels = [("accuracy: mesh samples -> GT", result["_points"][result["_in_obs_index"]], result["_dist_d2s"]),
               ("completeness: GT -> mesh samples", gt.points[result["_above"]], result["_dist_s2d"])]
     plt = _pyplot()
