@@ -30,6 +30,15 @@ class RasterConfig:
     # per-intersection gradient sums (CPU-tuned); "pixels" = a thread per pixel (any arch);
     # "auto" = rows on the CPU, pixels elsewhere [renderer §2.10, §6.2]
     blend_variant: str = "auto"
+    # tile lists: "snug" keeps a tile of a Gaussian's 3-sigma rectangle only if the ellipse
+    # {o G >= 1/255} reaches one of its pixel centres, tested exactly per tile (Speedy-Splat's
+    # SnugBox + AccuTile, gsplat's opacity-aware radius): the same pairs are blended, fewer are
+    # visited; "rect" lists every tile of the rectangle (Inria 3DGS) [renderer §3.6]
+    tile_cull: str = "snug"
+    # depth ordering of the tile lists: "host" = numpy stable argsort of the depths (CPU), "device"
+    # = two bitonic sorts on the device, by (float32 depth, id) and by (tile, depth rank), as
+    # gsplat's (tile | depth) keys; "auto" = host on the CPU, device elsewhere
+    sort: str = "auto"
 
 
 @dataclass(frozen=True)

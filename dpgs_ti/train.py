@@ -130,6 +130,7 @@ class Trainer:
         self.loss = ti.field(arch.settings().real, shape=(), needs_grad=True)
         self.history = History()
         self.iteration = 0  # iterations completed
+        self.stage_seconds = None  # profile_stages
 
     # -- the schedule ---------------------------------------------------------------------------
     def active_terms(self, iteration: int) -> dict:
@@ -146,6 +147,54 @@ class Trainer:
         }
 
     # -- one iteration --------------------------------------------------------------------------
+    def profile_stages(self, enabled: bool = True):
+        """Record the wall time of each stage of ``step`` in ``self.stage_seconds`` {name: [s, ...]},
+        with a device sync around every stage (so only for benchmarks: tools/bench_train.py)."""
+        self.stage_seconds = {} if enabled else None
+
+    @contextlib.contextmanager
+    def _stage(self, name: str):
+        if self.stage_seconds is None:
+            yield
+            return
+        ti.sync()
+        t0 = time.perf_counter()
+        yield
+        ti.sync()
+        self.stage_seconds.setdefault(name, []).append(time.perf_counter() - t0)
+
+    def _add_losses(self, terms: dict, cam: Camera, view: int) -> dict:
+        """Add every active term to self.loss (on the caller's tape); returns each term's value."""
+        weights = self.cfg.loss.geometry
+        losses = {}
+
+        def added(name, before):
+            losses[name] = float(self.loss[None]) - before
+            return float(self.loss[None])
+
+        total = 0.0
+        self.photometric.add_rgb(self.loss, view)
+        total = added("rgb", total)
+        if terms["scale"]:
+            self.scale_loss.add(self.loss, self.store, self.renderer.proj, REF_SLOT)
+            total = added("scale", total)
+        if terms["normal"]:
+            self.normal_loss.add(self.frames, self.priors, cam, view, self.loss, weights.lambda_normal)
+            total = added("normal", total)
+        if terms["dp"]:
+            add_depth_propagation_loss(self.frames, self.propagation, self.loss, weights.lambda_dp)
+            total = added("dp", total)
+        if terms["ds"]:
+            add_edge_smoothing_loss(self.frames, self.edges, self.priors, cam, view, self.loss, weights.lambda_ds)
+            total = added("ds", total)
+        if terms["geo"]:
+            self.multiview.add_geo(self.loss, weights.lambda_geo)
+            total = added("geo", total)
+        if terms["ncc"]:
+            self.multiview.add_ncc(self.loss, weights.lambda_ncc)
+            added("ncc", total)
+        return losses
+
     def step(self) -> StepRecord:
         it = self.iteration + 1  # 1-based, as 3DGS counts
         t0 = time.perf_counter()
@@ -155,64 +204,50 @@ class Trainer:
         terms = self.active_terms(it)
         cam = self.cameras[view]
         sh_degree = active_sh_degree(it, cfg.optim, self.store.sh_degree)
-        weights = cfg.loss.geometry
-        losses = {}
-
-        def added(name, before):
-            losses[name] = float(self.loss[None]) - before
-            return float(self.loss[None])
-
         src = self.cameras[neighbour]
         uses_neighbour = terms["dp"] or terms["geo"] or terms["ncc"]
-        with ti.ad.Tape(self.loss):
-            self.renderer.render(self.store, cam, REF_SLOT, sh_degree=sh_degree)
+        stage = self._stage
+        tape = ti.ad.Tape(self.loss)
+        tape.eval_on_exit = False  # the backward runs below, as a stage of its own
+        with tape:
+            with stage("render"):
+                self.renderer.render(self.store, cam, REF_SLOT, sh_degree=sh_degree)
             if uses_neighbour:
-                with tape_paused():
-                    self.renderer.render(self.store, src, NEIGHBOUR_SLOT, sh_degree=sh_degree)
+                with tape_paused(), stage("render_neighbour"):
+                    # depth only: C_geo reprojects the neighbour's depth, C_pho reads the photos
+                    self.renderer.render(self.store, src, NEIGHBOUR_SLOT, color=False)
             if terms["dp"]:
                 with tape_paused():
-                    self.confidence.compute(self.frames, self.priors, cam, view, [(src, neighbour, NEIGHBOUR_SLOT)],
-                                            ref_slot=REF_SLOT)
-                    self.propagation.run(self.frames, self.confidence.mask, self.priors, cam, view, ref_slot=REF_SLOT)
+                    with stage("confidence"):
+                        self.confidence.compute(self.frames, self.priors, cam, view,
+                                                [(src, neighbour, NEIGHBOUR_SLOT)], ref_slot=REF_SLOT)
+                    with stage("propagation"):
+                        self.propagation.run(self.frames, self.confidence.mask, self.priors, cam, view,
+                                             ref_slot=REF_SLOT)
             if terms["ds"]:
-                with tape_paused():
+                with tape_paused(), stage("edges"):
                     self.edges.detect(self.frames, cam, view, ref_slot=REF_SLOT)
                     self.edges.sample_pairs(self.frames, self.rng)
             if terms["geo"] or terms["ncc"]:  # on the tape: its backward carries L_ncc's gradient
-                self.multiview.prepare(self.frames, self.priors, cam, view, src, neighbour, NEIGHBOUR_SLOT,
-                                       ref_slot=REF_SLOT)
-            total = 0.0
-            self.photometric.add_rgb(self.loss, view)
-            total = added("rgb", total)
-            if terms["scale"]:
-                self.scale_loss.add(self.loss, self.store, self.renderer.proj, REF_SLOT)
-                total = added("scale", total)
-            if terms["normal"]:
-                self.normal_loss.add(self.frames, self.priors, cam, view, self.loss, weights.lambda_normal)
-                total = added("normal", total)
-            if terms["dp"]:
-                add_depth_propagation_loss(self.frames, self.propagation, self.loss, weights.lambda_dp)
-                total = added("dp", total)
-            if terms["ds"]:
-                add_edge_smoothing_loss(self.frames, self.edges, self.priors, cam, view, self.loss, weights.lambda_ds)
-                total = added("ds", total)
-            if terms["geo"]:
-                self.multiview.add_geo(self.loss, weights.lambda_geo)
-                total = added("geo", total)
-            if terms["ncc"]:
-                self.multiview.add_ncc(self.loss, weights.lambda_ncc)
-                total = added("ncc", total)
+                with stage("pgsr_prepare"):
+                    self.multiview.prepare(self.frames, self.priors, cam, view, src, neighbour, NEIGHBOUR_SLOT,
+                                           ref_slot=REF_SLOT)
+            with stage("losses"):
+                losses = self._add_losses(terms, cam, view)
+        with stage("backward"):
+            tape.grad()
         losses["total"] = float(self.loss[None])
         if not math.isfinite(losses["total"]):
             raise FloatingPointError(f"iteration {it}: the loss is {losses['total']} ({losses})")
         losses["psnr"] = self.photometric.psnr(view)
 
         densify = cfg.densify
-        if stats_due(it, densify):
-            accumulate_stats(self.store, self.renderer.proj, REF_SLOT, cam.width, cam.height)
-        if decay_due(it, densify):
-            decay_opacity(self.store, densify.opacity_decay_factor)
-        self.optimizer.step(self.store, it)
+        with stage("optimizer"):
+            if stats_due(it, densify):
+                accumulate_stats(self.store, self.renderer.proj, REF_SLOT, cam.width, cam.height)
+            if decay_due(it, densify):
+                decay_opacity(self.store, densify.opacity_decay_factor)
+            self.optimizer.step(self.store, it)
         if densify_due(it, densify):
             event = densify_and_prune(self.store, densify, self.extent, self.rng, it)
             event["iteration"] = it

@@ -105,3 +105,14 @@ class TileLists(FieldGroup):
         self._allocate(((self.slots, self.capacity), {"ids": (None, ti.i32, False)}),
                        ((self.slots, self.n_tiles), {"ranges": (2, ti.i32, False), "cursor": (None, ti.i32, False)}))
         self.counts = np.zeros(self.slots, dtype=np.int64)  # live entries per slot
+
+
+class SortScratch(FieldGroup):
+    """Scratch of the device depth sort (dpgs_ti.render.binning): ``keys`` (i64) and ``values`` (i32)
+    of a bitonic sort, ``size`` a power of two; ``rank`` (i32) per Gaussian, ``counter`` (1,)."""
+
+    def __init__(self, size: int, n_gaussians: int):
+        self.size, self.n_gaussians = int(size), int(n_gaussians)
+        self._allocate(((self.size,), {"keys": (None, ti.i64, False), "values": (None, ti.i32, False)}),
+                       ((self.n_gaussians,), {"rank": (None, ti.i32, False)}),
+                       ((1,), {"counter": (None, ti.i32, False)}))

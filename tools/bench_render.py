@@ -8,8 +8,12 @@ Pairs visited/blended come from the float64 numpy reference (tests/reference_ren
 scene, never from the timed kernels. FLOPs per the model of renderer.md §5:
 forward 11 V + (24 + 2 e) B, backward 11 V + (75 + 7 e) B with e extra channels per pair.
 fraction_of_peak divides the achieved rate by a float32 numpy matrix multiply timed in this run.
---variants times several blend variants (RasterConfig.blend_variant) on the same scene, their runs
-interleaved so that machine load drifts hit them alike. project_ms and bin_ms split the forward's
+--variants times several renderer variants on the same scene, BLEND[/CULL] each (RasterConfig
+blend_variant auto|rows|pixels, tile_cull snug|rect; e.g. rows/snug,rows/rect measures the snug
+tile lists against the previous 3-sigma rectangles), their runs interleaved so that machine load
+drifts hit them alike. pairs_visited is counted per variant from its own tile lists and each
+pixel's walked length (renderer outputs); pairs_blended and pairs_visited_rect_reference (the
+3-sigma lists walked) come from the float64 reference. project_ms and bin_ms split the forward's
 first two stages (the rest is the blend).
 """
 
@@ -58,7 +62,7 @@ def bench_config(name, params, cam, geometry, runs, variants, ti, Renderer, Rast
                 v += cot_scalar[y, x] * (depth[0, y, x] + normal[0, y, x].sum())
             loss[None] += v
 
-    timers = [VariantTimer(Renderer(cam.height, cam.width, cfg=RasterConfig(blend_variant=v)), store, cam, geometry,
+    timers = [VariantTimer(Renderer(cam.height, cam.width, cfg=variant_config(v, RasterConfig)), store, cam, geometry,
                            ti, loss, weighted_sum) for v in variants]
     for t in timers:
         t.warm_up()
@@ -66,16 +70,20 @@ def bench_config(name, params, cam, geometry, runs, variants, ti, Renderer, Rast
         for t in timers:
             t.run()
     ref = render_ref(params, cam, timers[0].renderer.cfg, count_pairs=True)
-    V, B = ref["pairs_visited"], ref["pairs_blended"]
+    B = ref["pairs_blended"]
     extra = 4 if geometry else 0
-    flop_fwd = 11 * V + (24 + 2 * extra) * B
-    flop_bwd = 11 * V + (75 + 7 * extra) * B
     results = []
     for variant, t in zip(variants, timers):
+        t.forward()
+        V = pairs_visited(t.renderer, cam)
+        flop_fwd = 11 * V + (24 + 2 * extra) * B
+        flop_bwd = 11 * V + (75 + 7 * extra) * B
         forward_s, backward_s = statistics.median(t.fwd), statistics.median(t.bwd)
         results.append(dict(
             name=name,
+            variant=variant,
             blend_variant=t.renderer.blend_variant,
+            tile_cull=t.renderer.cfg.tile_cull,
             width=cam.width,
             height=cam.height,
             gaussians=len(params["mean"]),
@@ -92,11 +100,30 @@ def bench_config(name, params, cam, geometry, runs, variants, ti, Renderer, Rast
             intersections_reference=ref["intersections"],
             pairs_visited=V,
             pairs_blended=B,
+            pairs_visited_rect_reference=ref["pairs_visited"],
             gflops=(flop_fwd + flop_bwd) / (forward_s + backward_s) / 1e9,
             gflops_forward=flop_fwd / forward_s / 1e9,
             gflops_backward=flop_bwd / backward_s / 1e9,
         ))
     return results
+
+
+def variant_config(spec: str, RasterConfig):
+    """RasterConfig of a --variants entry BLEND[/CULL]."""
+    blend, _, cull = spec.partition("/")
+    return RasterConfig(blend_variant=blend, tile_cull=cull or RasterConfig.tile_cull)
+
+
+def pairs_visited(renderer, cam, slot: int = 0) -> int:
+    """Listed pairs the last forward walked, summed over pixels: each pixel walks its tile's list up
+    to n_walked, plus the pair at which it stopped (n_walked < the list's end)."""
+    t = renderer.cfg.tile_size
+    tiles_x = (cam.width + t - 1) // t
+    ranges = renderer.tiles.ranges.to_numpy()[slot]
+    walked = renderer.frames.n_walked.to_numpy()[slot, : cam.height, : cam.width].astype(np.int64)
+    py, px = np.mgrid[: cam.height, : cam.width]
+    tile_range = ranges[(py // t) * tiles_x + px // t]
+    return int((walked - tile_range[..., 0] + (walked < tile_range[..., 1])).sum())
 
 
 class VariantTimer:
@@ -163,9 +190,10 @@ def main():
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     parser.add_argument("--runs", type=int, default=7, help="timed runs per phase after warm-up (median)")
     parser.add_argument("--arch", default=None, help="auto|cpu|cuda|vulkan (default: DPGS_ARCH or auto)")
-    parser.add_argument("--configs", default="a,b", help="comma-separated subset of a,b")
+    parser.add_argument("--configs", default="a,b", help="comma-separated subset of a,b,tiny (default a,b)")
     parser.add_argument("--variants", default="auto",
-                        help="comma-separated blend variants to compare: auto, rows, pixels (default auto)")
+                        help="comma-separated renderer variants BLEND[/CULL] to compare, BLEND auto|rows|pixels, "
+                             "CULL snug|rect (default auto, i.e. auto/snug)")
     args = parser.parse_args()
     if args.runs < 1:
         parser.error("--runs must be at least 1")
@@ -184,6 +212,8 @@ def main():
     makers = {
         "a": lambda: ("a_512x512_20k_color", *random_screen_scene(20_000, 512, 512, seed=0), False),
         "b": lambda: ("b_800x600_100k_all", *surface_scene(100_000, 800, 600, seed=0), True),
+        # a smoke-test size (tools/gpu_check.sh --dry-run), not a benchmark
+        "tiny": lambda: ("tiny_128x96_2k_all", *surface_scene(2_000, 128, 96, seed=0), True),
     }
     peak_before = matmul_peak_gflops()
     results = []
@@ -201,11 +231,11 @@ def main():
         print(json.dumps(report))
         return
     print(f"arch {settings.arch}, float32 matmul peak {peak:.1f} GFLOP/s, median of {args.runs} runs")
-    head = f"{'config':<22}{'blend':>7}{'fwd ms':>9}{'bwd ms':>9}{'total':>9}{'compile s':>10}{'isects':>10}" \
+    head = f"{'config':<22}{'variant':>12}{'fwd ms':>9}{'bwd ms':>9}{'total':>9}{'compile s':>10}{'isects':>10}" \
            f"{'visited':>12}{'blended':>12}{'GFLOP/s':>9}{'of peak':>9}"
     print(head)
     for r in results:
-        print(f"{r['name']:<22}{r['blend_variant']:>7}{r['forward_ms']:>9.1f}{r['backward_ms']:>9.1f}{r['total_ms']:>9.1f}"
+        print(f"{r['name']:<22}{r['variant']:>12}{r['forward_ms']:>9.1f}{r['backward_ms']:>9.1f}{r['total_ms']:>9.1f}"
               f"{r['compile_s']:>10.2f}{r['intersections']:>10d}{r['pairs_visited']:>12d}{r['pairs_blended']:>12d}"
               f"{r['gflops']:>9.2f}{100 * r['fraction_of_peak']:>8.2f}%")
 

@@ -13,18 +13,21 @@ alpha, blended camera-space normal, plane distance and unbiased depth (see blend
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import taichi as ti
 
 from dpgs_ti import arch
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import RasterConfig
-from dpgs_ti.render.binning import (clear_tile_counts, count_per_tile, depth_order, read_depths,
-                                    scan_tile_counts, scatter_in_depth_order, write_order)
+from dpgs_ti.render.binning import (binning_kernels, bitonic_sort, clear_tile_counts, copy_sorted_ids, depth_keys,
+                                    depth_order, pad_keys, ranks_from_sorted, read_depths, scan_tile_counts,
+                                    write_order)
 from dpgs_ti.render.blend import blend_kernels, clear_absgrad, unbiased_depth
 from dpgs_ti.render.blend_rows import GRAD_SIZE, RECORD_SIZE, row_blend_kernels
 from dpgs_ti.render.project import projection_kernel
-from fields.frame import FrameBuffers, ProjectedBuffers, TileLists
+from fields.frame import FrameBuffers, ProjectedBuffers, SortScratch, TileLists
 from fields.gaussians import GaussianStore
 
 
@@ -34,12 +37,18 @@ class Renderer:
     def __init__(self, height: int, width: int, slots: int = 2, cfg: RasterConfig = RasterConfig(),
                  capacity: int = 1024):
         settings = arch.settings()
-        if cfg.blend_variant not in ("auto", "rows", "pixels"):
-            raise ValueError(f"RasterConfig.blend_variant is {cfg.blend_variant!r}; expected auto, rows or pixels")
+        for name, value, allowed in (("blend_variant", cfg.blend_variant, ("auto", "rows", "pixels")),
+                                     ("tile_cull", cfg.tile_cull, ("snug", "rect")),
+                                     ("sort", cfg.sort, ("auto", "host", "device"))):
+            if value not in allowed:
+                raise ValueError(f"RasterConfig.{name} is {value!r}; expected {', '.join(allowed)}")
         self.cfg = cfg
-        self.blend_variant = cfg.blend_variant
-        if self.blend_variant == "auto":
-            self.blend_variant = "rows" if settings.arch == "cpu" else "pixels"
+        on_cpu = settings.arch == "cpu"
+        self.blend_variant = cfg.blend_variant if cfg.blend_variant != "auto" else ("rows" if on_cpu else "pixels")
+        self.sort = cfg.sort if cfg.sort != "auto" else ("host" if on_cpu else "device")
+        self._count, self._scatter, self._emit_keys = binning_kernels(cfg.tile_size, cfg.tile_cull == "snug",
+                                                                      math.log(cfg.alpha_min))
+        self._sort_scratch = None  # device sort: grown on demand
         self.frames = FrameBuffers(height, width, slots)
         self.proj = ProjectedBuffers(capacity, slots)
         self._records_tree = None
@@ -52,15 +61,7 @@ class Renderer:
 
         @ti.ad.grad_replaced
         def blend(slot, geometry, width, height, background, n_gaussians):
-            if self.blend_variant == "rows":
-                pack, forward, _, _ = row_blend_kernels(self.cfg, geometry)
-                p = self.proj
-                pack(n_gaussians, slot, p.mean2d, p.conic, p.opacity, p.color, p.normal, p.dist, self._records)
-                forward(slot, width, height, background, self.tiles.ids, self.tiles.ranges, self._records,
-                        *self._frame_args())
-            else:
-                forward, _ = blend_kernels(self.cfg, geometry)
-                forward(slot, width, height, background, *self._blend_args())
+            self._blend_forward(slot, geometry, True, width, height, background, n_gaussians)
 
         @ti.ad.grad_for(blend)
         def blend_grad(slot, geometry, width, height, background, n_gaussians):
@@ -79,6 +80,17 @@ class Renderer:
                          p.opacity, p.color, p.normal, p.dist, p.absgrad2d, *self._frame_args())
 
         self._blend = blend
+
+    def _blend_forward(self, slot, geometry, color, width, height, background, n_gaussians):
+        if self.blend_variant == "rows":
+            pack, forward, _, _ = row_blend_kernels(self.cfg, geometry, color)
+            p = self.proj
+            pack(n_gaussians, slot, p.mean2d, p.conic, p.opacity, p.color, p.normal, p.dist, self._records)
+            forward(slot, width, height, background, self.tiles.ids, self.tiles.ranges, self._records,
+                    *self._frame_args())
+        else:
+            forward, _ = blend_kernels(self.cfg, geometry, color)
+            forward(slot, width, height, background, *self._blend_args())
 
     def _allocate_records(self, capacity: int, slots: int):
         """Packed per-Gaussian inputs of the rows blend (blend_rows.pack_records), (slots, capacity),
@@ -132,44 +144,84 @@ class Renderer:
             old.destroy()
 
     # -- stages ---------------------------------------------------------------------------------
-    def _project(self, store: GaussianStore, camera: Camera, slot: int, sh_degree: int):
+    def _project(self, store: GaussianStore, camera: Camera, slot: int, sh_degree: int, color: bool = True):
         p = self.proj
-        project = projection_kernel(self.cfg, store.n_sh)
+        project = projection_kernel(self.cfg, store.n_sh, color)
         project(store.count, slot, store.mean, store.quat, store.log_scale, store.opacity, store.sh,
                 p.mean2d, p.conic, p.opacity, p.color, p.normal, p.dist, p.depth, p.radius, p.rect,
                 ti.math.mat3(camera.R), ti.math.vec3(camera.t), ti.math.vec3(camera.center),
                 ti.math.vec4(camera.fx, camera.fy, camera.cx, camera.cy), camera.width, camera.height,
                 camera.near, camera.far, sh_degree)
 
+    def _scratch(self, size: int) -> SortScratch:
+        """Device-sort scratch for ``size`` keys (rounded up to a power of two) and the store."""
+        size = 1 << max(size - 1, 1).bit_length()
+        s = self._sort_scratch
+        if s is None or s.size < size or s.n_gaussians < self.proj.capacity:
+            if s is not None:
+                s.destroy()
+            s = self._sort_scratch = SortScratch(max(size, 1 << 16), self.proj.capacity)
+        return s
+
+    def _order_on_host(self, n: int, slot: int, width: int, height: int) -> int:
+        p = self.proj
+        depths = np.empty(n, dtype=arch.settings().np_real)
+        read_depths(n, slot, p.radius, p.depth, depths)
+        order = depth_order(depths)
+        write_order(len(order), slot, order, p.order)
+        self._scatter(len(order), slot, width, height, p.order, p.rect, p.mean2d, p.conic, p.opacity,
+                      self.tiles.cursor, self.tiles.ids)
+        return len(order)
+
+    def _order_on_device(self, n: int, slot: int, width: int, height: int, total: int) -> int:
+        p = self.proj
+        s = self._scratch(max(n, total))
+        size = 1 << max(n - 1, 1).bit_length()
+        visible = depth_keys(n, size, slot, p.radius, p.depth, s.keys, s.values)
+        bitonic_sort(s.keys, s.values, size)
+        ranks_from_sorted(visible, slot, s.values, s.rank, p.order)
+        s.counter[0] = 0
+        self._emit_keys(n, slot, width, height, p.radius, p.rect, p.mean2d, p.conic, p.opacity, s.rank, s.keys,
+                        s.values, s.counter)
+        size = 1 << max(total - 1, 1).bit_length()
+        pad_keys(total, size, s.keys)
+        bitonic_sort(s.keys, s.values, size)
+        copy_sorted_ids(total, slot, s.values, self.tiles.ids)
+        return visible
+
     @ti.ad.no_grad
     def _bin(self, n: int, slot: int, width: int, height: int):
         t = self.cfg.tile_size
-        tiles_x = (width + t - 1) // t
-        n_tiles = tiles_x * ((height + t - 1) // t)
+        n_tiles = ((width + t - 1) // t) * ((height + t - 1) // t)
         p = self.proj
         clear_tile_counts(slot, n_tiles, self.tiles.cursor)
-        count_per_tile(n, slot, tiles_x, p.radius, p.rect, self.tiles.cursor)
+        self._count(n, slot, width, height, p.radius, p.rect, p.mean2d, p.conic, p.opacity, self.tiles.cursor)
         total = scan_tile_counts(slot, n_tiles, self.tiles.cursor, self.tiles.ranges)
         self._ensure_list_capacity(total)
+        visible = 0
         if total > 0:
-            depths = np.empty(n, dtype=arch.settings().np_real)
-            read_depths(n, slot, p.radius, p.depth, depths)
-            order = depth_order(depths)
-            write_order(len(order), slot, order, p.order)
-            scatter_in_depth_order(len(order), slot, tiles_x, p.order, p.rect, self.tiles.cursor, self.tiles.ids)
-        else:
-            order = ()
-        self.last_counts[slot] = {"intersections": total, "visible": len(order)}
+            if self.sort == "host":
+                visible = self._order_on_host(n, slot, width, height)
+            else:
+                visible = self._order_on_device(n, slot, width, height, total)
+        self.last_counts[slot] = {"intersections": total, "visible": visible}
         clear_absgrad(n, slot, p.absgrad2d)
 
     def render(self, store: GaussianStore, camera: Camera, slot: int = 0, background=(0.0, 0.0, 0.0),
-               geometry: bool = True, sh_degree: int | None = None):
+               geometry: bool = True, sh_degree: int | None = None, color: bool = True):
         """Render ``store`` seen by ``camera`` into frame slot ``slot``.
 
         geometry: also blend normal and distance and compute the unbiased depth (False: colour and
-        alpha only, faster). sh_degree: active SH degree (default: all the store has).
+        alpha only, faster). color: False skips the SH colour and leaves the slot's colour buffer as
+        it was (a depth-only render; it has no backward, so no active tape may record it).
+        sh_degree: active SH degree (default: all the store has).
         Under a ti.ad.Tape the call is recorded and the backward reaches the store's parameters.
         """
+        if not (color or geometry):
+            raise ValueError("render: nothing to render (color and geometry both off)")
+        if not color and ti.lang.impl.get_runtime().target_tape is not None:
+            raise ValueError("render(color=False) has no backward: pause the tape around it "
+                             "(dpgs_ti.train.tape_paused)")
         if not self.frames.fits(camera.height, camera.width):
             raise ValueError(f"camera {camera.name!r} is {camera.width}x{camera.height}, larger than the "
                              f"renderer's {self.frames.width}x{self.frames.height} buffers")
@@ -177,10 +229,14 @@ class Renderer:
             raise ValueError(f"slot {slot} outside 0..{self.frames.slots - 1}")
         degree = store.sh_degree if sh_degree is None else min(int(sh_degree), store.sh_degree)
         self._ensure_gaussian_capacity(store.capacity)
-        self._project(store, camera, slot, degree)
+        self._project(store, camera, slot, degree, color)
         self._bin(store.count, slot, camera.width, camera.height)
         self.frames.sizes[slot] = (camera.height, camera.width)
-        self._blend(slot, geometry, camera.width, camera.height, ti.math.vec3(*background), store.count)
+        if color:
+            self._blend(slot, geometry, camera.width, camera.height, ti.math.vec3(*background), store.count)
+        else:
+            self._blend_forward(slot, geometry, False, camera.width, camera.height, ti.math.vec3(*background),
+                                store.count)
         if geometry:
             unbiased_depth(slot, camera.width, camera.height,
                            ti.math.vec4(camera.fx, camera.fy, camera.cx, camera.cy), self.cfg.depth_eps,

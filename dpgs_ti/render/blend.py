@@ -24,8 +24,9 @@ from dpgs_ti.config import RasterConfig
 
 
 @functools.cache
-def blend_kernels(cfg: RasterConfig, geometry: bool):
-    """(forward, backward) for one config; ``geometry`` adds the normal and distance channels."""
+def blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True):
+    """(forward, backward) for one config; ``geometry`` adds the normal and distance channels;
+    ``color`` False leaves the colour buffer untouched (forward only: renders without gradients)."""
     tile = cfg.tile_size
     n_px = tile * tile
     log_alpha_min = math.log(cfg.alpha_min)
@@ -89,12 +90,14 @@ def blend_kernels(cfg: RasterConfig, geometry: bool):
                             walked = k
                             break
                         w = alpha * T
-                        col += w * p_color[slot, g]
+                        if ti.static(color):
+                            col += w * p_color[slot, g]
                         if ti.static(geometry):
                             nrm += w * p_normal[slot, g]
                             dst += w * p_dist[slot, g]
                         T = next_T
-                out_color[slot, py, px] = col + T * background
+                if ti.static(color):
+                    out_color[slot, py, px] = col + T * background
                 out_alpha[slot, py, px] = 1.0 - T
                 out_final_T[slot, py, px] = T
                 out_walked[slot, py, px] = walked

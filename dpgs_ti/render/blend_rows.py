@@ -27,6 +27,7 @@ import taichi as ti
 
 from dpgs_ti import arch
 from dpgs_ti.config import RasterConfig
+from dpgs_ti.render.binning import cutoff_power
 
 # e^r on |r| <= ln(2)/2: polynomial interpolating e^r at the 7 Chebyshev nodes of that interval
 # (numpy polyfit in float64), relative error 2.5e-9 -- below float32 rounding, and small enough
@@ -37,10 +38,6 @@ EXP_COEFFS = (0.9999999999999997, 1.0000000377162146, 0.5000000047117752, 0.1666
 LN2_HI = 0.693145751953125  # ln 2 split so that n * LN2_HI is exact for |n| < 2^11 (Cody-Waite)
 LN2_LO = 1.4286068203094172e-06
 LOG2E = 1.4426950408889634
-
-# A row skips a Gaussian only when its largest power along the row is below the pair test's
-# threshold by this much: rounding in the per-pixel power can never turn such a pair into a blended one.
-ROW_TEST_MARGIN = 1e-2
 
 # record layout (pack_records): mean2d, conic (a, b, c), opacity, power floor, colour, normal, distance
 R_MX, R_MY, R_A, R_B, R_C, R_OPA, R_FLOOR, R_COL, R_NRM, R_DST = 0, 1, 2, 3, 4, 5, 6, 7, 10, 13
@@ -83,9 +80,10 @@ def fast_exp_func():
 
 
 @functools.cache
-def row_blend_kernels(cfg: RasterConfig, geometry: bool):
+def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True):
     """(pack_records, forward, backward, scatter_gradients) for one config; ``geometry`` adds the
-    normal and distance channels."""
+    normal and distance channels; ``color`` False leaves the colour buffer untouched (forward only:
+    renders without gradients)."""
     tile = cfg.tile_size
     log_alpha_min = math.log(cfg.alpha_min)
     fast_exp = fast_exp_func()
@@ -125,8 +123,8 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool):
                      p_dist: ti.template(), records: ti.template()):
         for i in range(n):
             m, con, opa, col = p_mean2d[slot, i], p_conic[slot, i], p_opacity[slot, i], p_color[slot, i]
-            # alpha = opa G >= 1/255 needs power >= ln(1/255) - ln(opa); +inf where opa = 0
-            floor = log_alpha_min - ti.log(opa) - ROW_TEST_MARGIN
+            # alpha = opa G >= 1/255 needs power >= ln(1/255) - ln(opa), less binning's margin
+            floor = cutoff_power(opa, log_alpha_min)
             nrm = ti.Vector([0.0, 0.0, 0.0])
             dst = 0.0
             if ti.static(geometry):
@@ -179,7 +177,8 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool):
                             stop = keep & (next_T < cfg.transmittance_min)
                             blend = keep & (next_T >= cfg.transmittance_min)
                             w = ti.select(blend, alpha * T, 0.0)
-                            col += ti.Vector([rec[R_COL], rec[R_COL + 1], rec[R_COL + 2]]).outer_product(w)
+                            if ti.static(color):
+                                col += ti.Vector([rec[R_COL], rec[R_COL + 1], rec[R_COL + 2]]).outer_product(w)
                             if ti.static(geometry):
                                 nrm += ti.Vector([rec[R_NRM], rec[R_NRM + 1], rec[R_NRM + 2]]).outer_product(w)
                                 dst += w * rec[R_DST]
@@ -191,8 +190,9 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool):
                     for lane in ti.static(range(tile)):
                         if x0 + lane < width:
                             px = x0 + lane
-                            out_color[slot, py, px] = ti.Vector([col[0, lane], col[1, lane], col[2, lane]]) \
-                                + T[lane] * background
+                            if ti.static(color):
+                                out_color[slot, py, px] = ti.Vector([col[0, lane], col[1, lane], col[2, lane]]) \
+                                    + T[lane] * background
                             out_alpha[slot, py, px] = 1.0 - T[lane]
                             out_final_T[slot, py, px] = T[lane]
                             out_walked[slot, py, px] = walked[lane]

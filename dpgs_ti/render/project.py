@@ -75,8 +75,9 @@ def rotate(R, v):
 
 
 @functools.cache
-def projection_kernel(cfg: RasterConfig, n_sh: int):
-    """The projection kernel for one rasterizer config and SH size (compiled once per process)."""
+def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
+    """The projection kernel for one rasterizer config and SH size (compiled once per process);
+    ``color`` False skips the SH colour (renders that blend geometry only)."""
     tile = cfg.tile_size
 
     @ti.kernel
@@ -149,15 +150,16 @@ def projection_kernel(cfg: RasterConfig, n_sh: int):
                 p_conic[slot, i] = ti.Vector([c / det, -b / det, a / det])
                 p_depth[slot, i] = z
                 p_opacity[slot, i] = 1.0 / (1.0 + ti.exp(-opacity_logit[i]))
-                # colour: SH evaluated in the direction from the camera centre to the mean
-                dvec = mu - center
-                dirn = dvec / dvec.norm()
-                basis = sh_basis(dirn)
-                rgb = ti.Vector([0.5, 0.5, 0.5])
-                for k in ti.static(range(n_sh)):
-                    if k < (sh_active + 1) * (sh_active + 1):
-                        rgb += basis[k] * ti.Vector([sh[i][k, 0], sh[i][k, 1], sh[i][k, 2]])
-                p_color[slot, i] = ti.max(rgb, 0.0)
+                if ti.static(color):
+                    # colour: SH evaluated in the direction from the camera centre to the mean
+                    dvec = mu - center
+                    dirn = dvec / dvec.norm()
+                    basis = sh_basis(dirn)
+                    rgb = ti.Vector([0.5, 0.5, 0.5])
+                    for k in ti.static(range(n_sh)):
+                        if k < (sh_active + 1) * (sh_active + 1):
+                            rgb += basis[k] * ti.Vector([sh[i][k, 0], sh[i][k, 1], sh[i][k, 2]])
+                    p_color[slot, i] = ti.max(rgb, 0.0)
                 # planar normal: the axis of the smallest scale, flipped to face the camera
                 axis = 0
                 if ls[1] < ls[axis]:

@@ -1,0 +1,138 @@
+"""Benchmark of whole training iterations, every loss term on, split into stages.
+
+    python tools/bench_train.py --preset quick|paper [--runs 20] [--gaussians N] [--json] [--arch cpu]
+
+The synthetic scene ``textured_object`` (generated once at the preset's resolution under
+--scene-dir) is trained on DTU views 22, 25, 28 with its own normal prior, each iteration with one
+neighbour, the iteration counter set past every loss term's start (L_rgb, L_scale, L_normal, L_dp,
+L_ds all on; densification statistics and opacity decay on). The Gaussians are --gaussians points
+(default: quick 20 000, paper 100 000: the counts the issue's targets name) drawn from the
+views' ground-truth depth, so the load is the same on every machine and run, rather than the
+default initialisation's count, which then grows by densification. Iterations in which
+densification fired are left out of the medians and timed as their own stage.
+
+Per stage (Trainer.profile_stages, a device sync around each): render (the reference view with
+gradients), render_neighbour (depth only, tape paused), confidence, propagation, edges, losses
+(forward of every term), backward (Tape.grad: loss kernels' autodiff, blend backward, projection
+autodiff), optimizer (statistics, decay, Adam). ``iteration_ms`` is the median wall time of the
+unsynchronised iterations that follow the profiled ones; ``compile_s`` the first iteration's excess
+over that median. The last line of output is one JSON object (--json: only that line).
+"""
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+import numpy as np  # noqa: E402
+
+DEFAULT_GAUSSIANS = {"quick": 20_000, "paper": 100_000, "small": 5_000}
+VIEWS = (22, 25, 28)
+
+
+def depth_points(scene, n: int, seed: int = 0):
+    """(points (n, 3) world, colours (n, 3)) drawn uniformly from the views' ground-truth depth."""
+    pts, cols = [], []
+    for v in scene.views:
+        valid = v.depth_gt > 0
+        pts.append(v.camera.backproject(v.depth_gt)[valid])
+        cols.append(v.image[valid])
+    pts, cols = np.concatenate(pts), np.concatenate(cols)
+    pick = np.random.default_rng(seed).choice(len(pts), size=min(n, len(pts)), replace=False)
+    return pts[pick], cols[pick]
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--preset", default="quick", help="quick | paper | small (default quick)")
+    parser.add_argument("--runs", type=int, default=20, help="timed iterations per phase (default 20)")
+    parser.add_argument("--gaussians", type=int, default=None, help="initial Gaussians (default per preset)")
+    parser.add_argument("--scene-dir", default="out/bench_train", help="where the scene is generated once")
+    parser.add_argument("--arch", default=None, help="auto|cpu|cuda|vulkan (default: DPGS_ARCH or auto)")
+    parser.add_argument("--json", action="store_true", help="print only the JSON line")
+    args = parser.parse_args()
+    if args.runs < 1:
+        parser.error("--runs must be at least 1")
+
+    from dpgs_ti import arch
+
+    settings = arch.init(arch=args.arch, dtype="f32")
+    import taichi as ti
+
+    from dpgs_ti.config import resolve
+    from dpgs_ti.densify import densify_due
+    from dpgs_ti.train import Trainer
+    from scenes.load import load_scene
+    from scenes.synthetic import make_scene
+
+    cfg = resolve(args.preset)
+    width, height = cfg.resolution
+    root = Path(args.scene_dir) / f"{width}x{height}"
+    folder = root / "textured_object"
+    if not (folder / "scene.json").exists():
+        print(f"generating textured_object at {width}x{height} in {root}", file=sys.stderr, flush=True)
+        make_scene("textured_object", root, width=width, height=height, seed=0)
+    scene = load_scene(folder, views=VIEWS, normals="normal")
+    n = args.gaussians or DEFAULT_GAUSSIANS.get(args.preset, 20_000)
+    points, colours = depth_points(scene, n)
+    trainer = Trainer(scene, points, colours, cfg)
+    loss = cfg.loss
+    start = max(loss.dp_from_iter, loss.ds_from_iter, loss.normal_from_iter, loss.scale_from_iter,
+                cfg.densify.from_iter, cfg.densify.opacity_decay_from_iter)
+    trainer.iteration = start
+    terms = trainer.active_terms(start + 1)
+    missing = [k for k in ("rgb", "scale", "normal", "dp", "ds") if not terms[k]]
+    if missing:
+        sys.exit(f"error: preset {args.preset}: terms {missing} are switched off; nothing to benchmark")
+
+    def run(count):
+        """Wall seconds of ``count`` iterations, densifying ones apart."""
+        plain, densifying = [], []
+        for _ in range(count):
+            fires = densify_due(trainer.iteration + 1, cfg.densify)
+            t0 = time.perf_counter()
+            trainer.step()
+            ti.sync()
+            (densifying if fires else plain).append(time.perf_counter() - t0)
+        return plain, densifying
+
+    print(f"{args.preset}: {width}x{height}, {trainer.store.count} Gaussians, arch {settings.arch}",
+          file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    trainer.step()
+    first = time.perf_counter() - t0
+    run(2)  # the first runs after compiling measured slower than the rest
+    trainer.profile_stages(True)
+    profiled, densified = run(args.runs)
+    stages = {k: 1e3 * statistics.median(v) for k, v in trainer.stage_seconds.items()}
+    trainer.profile_stages(False)
+    plain, densify_runs = run(args.runs)
+    densified += densify_runs
+    iteration = statistics.median(plain)
+    report = dict(
+        preset=args.preset, width=width, height=height, arch=settings.arch, dtype=settings.dtype,
+        gaussians=trainer.store.count, gaussians_initial=n, runs=len(plain),
+        iteration_ms=1e3 * iteration, iteration_runs_ms=[1e3 * x for x in plain],
+        iteration_profiled_ms=1e3 * statistics.median(profiled), stages=stages,
+        densify_iteration_ms=1e3 * statistics.median(densified) if densified else None,
+        compile_s=max(0.0, first - iteration), load_average=os.getloadavg()[0],
+    )
+    if not args.json:
+        print(f"{'stage':<20}{'ms':>9}")
+        for k, v in stages.items():
+            print(f"{k:<20}{v:>9.1f}")
+        print(f"{'sum of stages':<20}{sum(stages.values()):>9.1f}")
+        print(f"iteration {report['iteration_ms']:.1f} ms (median of {len(plain)}), profiled "
+              f"{report['iteration_profiled_ms']:.1f} ms, compile {report['compile_s']:.1f} s, "
+              f"{report['gaussians']} Gaussians, load average {report['load_average']:.1f}")
+    print(json.dumps(report))
+
+
+if __name__ == "__main__":
+    main()
