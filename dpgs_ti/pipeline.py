@@ -4,7 +4,8 @@
     mesh.ply          TSDF mesh in the scene's world frame (millimetres for DTU-layout scenes)
     gaussians.ply     the trained Gaussians in the standard 3DGS layout, world frame
     metrics.json      settings, timings per stage, peak memory, final losses, Gaussian count,
-                      init and prior used, evaluation numbers (with their culling protocol)
+                      init and prior used, evaluation numbers (DTU Chamfer with its culling protocol,
+                      or TNT precision / recall / F-score at tau with the alignment used)
     config.json       the full resolved configuration
     previews/         per input view: render, depth, normal, confidence, propagated and abnormal-edge masks
     loss_curve.png    every loss term and PSNR over the iterations
@@ -48,6 +49,7 @@ class RunOptions:
     # None = colmap-dense for a user's scene, auto (sparse SIFT) for the built-in default scene
     init: str | None = None
     dtu_gt: str | None = None  # SampleSet-layout ground truth; default: the scene folder if it has it
+    tnt_gt: str | None = None  # Tanks and Temples evaluation folder; default: in or beside a COLMAP scene folder
     resume: bool = False
     progress: bool = True
 
@@ -188,6 +190,19 @@ def find_dtu_ground_truth(opts: RunOptions, scene, folder: Path):
     if opts.dtu_gt:
         raise FileNotFoundError(f"{gt_dir}: no Points/stl/stl{scene.scan:03d}_total.ply for scan {scene.scan}")
     return None
+
+
+def find_tnt_ground_truth(opts: RunOptions, scene, folder: Path):
+    """The Tanks and Temples ground truth of a COLMAP scene (evaluation.tnt.find_tnt_ground_truth:
+    opts.tnt_gt, else in or beside the scene folder), else None."""
+    from dpgs_ti.evaluation import tnt
+
+    if scene.kind != "colmap":
+        if opts.tnt_gt:
+            raise ValueError(f"--tnt-gt {opts.tnt_gt}: scene {folder} is not a COLMAP scene; Tanks and Temples "
+                             f"ground truth is in the COLMAP frame")
+        return None
+    return tnt.find_tnt_ground_truth(folder, opts.tnt_gt)
 
 
 def median_depth_error(trainer, scene) -> float | None:
@@ -373,6 +388,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     t = time.perf_counter()
     scene, folder = prepare_scene(opts, cfg, out_dir)
     gt = find_dtu_ground_truth(opts, scene, folder)
+    tnt_gt = find_tnt_ground_truth(opts, scene, folder)
     timings["load_s"] = time.perf_counter() - t
     settings = arch.settings()
     _log(f"scene {folder}: {len(scene.views)} views {[v.index for v in scene.views]} at "
@@ -412,9 +428,11 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     timings["mesh_s"] = time.perf_counter() - t
 
     evaluation = None
-    if gt is not None:
+    if gt is not None or tnt_gt is not None:
+        from dpgs_ti.evaluation.tnt import evaluate_tnt_mesh
+
         t = time.perf_counter()
-        evaluation = evaluate_mesh(mesh, scene, gt, cfg)
+        evaluation = evaluate_mesh(mesh, scene, gt, cfg) if gt is not None else evaluate_tnt_mesh(mesh, tnt_gt)
         timings["eval_s"] = time.perf_counter() - t
 
     t = time.perf_counter()

@@ -5,10 +5,13 @@ paper's tables from the runs (OUT/results.md, OUT/results.json, OUT/plots/).
     python tools/benchmark.py --out out/bench --suite sweeps,priors --dry-run
     python tools/benchmark.py --out out/bench --suite all --engine dask --scheduler tcp://host:8786
     python tools/benchmark.py --out out/bench --report-only
+    python tools/benchmark.py --out out/tnt --suite tnt                 # Table 2: statue_360, 5/10/20 views
 
 Layout: OUT/scenes/<scene>/ (generated when missing), OUT/runs/<scene>/<method>/seed<S>/ (a run is
 finished when its metrics.json exists, whoever started it). A re-run skips finished runs, retries
 failed ones (error.json) and continues interrupted ones (--resume from their checkpoint).
+The tnt suite (dpgs_ti/benchmark/tnt.py) trains TNT-layout scenes at --tnt-views views, full method
+and L_rgb only, and writes OUT/tnt_results.md and OUT/tnt_results.json.
 """
 
 import argparse
@@ -23,9 +26,11 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "false")  # stdout is the plan / the JSON, not Taichi's banner
 
 from dpgs_ti.benchmark.suites import DEFAULT_SCENES, DEFAULT_SEEDS, METHODS, SUITES  # noqa: E402
+from dpgs_ti.benchmark.tnt import TNT_BASES, TNT_SCENES, TNT_SEEDS, TNT_VIEW_COUNTS  # noqa: E402
 from dpgs_ti.config import PRESETS  # noqa: E402
 
 GPU_PRESET, CPU_PRESET = "paper", "small"
+TNT_SUITE = "tnt"
 
 
 def comma_list(text):
@@ -57,11 +62,17 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default="out/benchmark", help="benchmark folder (scenes/, runs/, results.*, plots/)")
     p.add_argument("--suite", type=comma_list, default=None,
-                   help=f"comma list of {', '.join(SUITES)} (default ladder; all with --report-only)")
-    p.add_argument("--scenes", type=comma_list, default=list(DEFAULT_SCENES),
-                   help="synthetic scene names or scene folders (default: %(default)s)")
-    p.add_argument("--methods", type=comma_list, help=f"exactly these methods instead of the suites' ({', '.join(METHODS)})")
-    p.add_argument("--seeds", type=seeds, default=list(DEFAULT_SEEDS), help="comma list (default 0,1)")
+                   help=f"comma list of {', '.join(SUITES)} (default ladder; all with --report-only), or "
+                        f"{TNT_SUITE} alone (Tanks and Temples F-score)")
+    p.add_argument("--scenes", type=comma_list, default=None,
+                   help=f"synthetic scene names or scene folders (default: {','.join(DEFAULT_SCENES)}; "
+                        f"{TNT_SUITE}: {','.join(TNT_SCENES)})")
+    p.add_argument("--methods", type=comma_list, help=f"exactly these methods instead of the suites' ({', '.join(METHODS)}; "
+                                                      f"{TNT_SUITE}: {', '.join(TNT_BASES)})")
+    p.add_argument("--seeds", type=seeds, default=None, help=f"comma list (default {','.join(map(str, DEFAULT_SEEDS))}; "
+                                                            f"{TNT_SUITE}: {','.join(map(str, TNT_SEEDS))})")
+    p.add_argument("--tnt-views", type=seeds, default=list(TNT_VIEW_COUNTS),
+                   help=f"{TNT_SUITE}: view counts (default {','.join(map(str, TNT_VIEW_COUNTS))})")
     p.add_argument("--preset", choices=sorted(PRESETS),
                    help=f"training preset (default: {CPU_PRESET} on the CPU, {GPU_PRESET} when a GPU arch is available)")
     p.add_argument("--arch", help="passed to every run (auto|cpu|cuda|vulkan); also decides the default preset")
@@ -78,11 +89,15 @@ def main(argv=None):
     from dpgs_ti.benchmark.report import Results, write_error_maps, write_report
     from dpgs_ti.benchmark.runner import make_engine, read_outcome, run_state, run_suite
     from dpgs_ti.benchmark.suites import build_plan
+    from dpgs_ti.benchmark.tnt import build_tnt_plan, write_tnt_report
 
     def log(text):
         print(text, file=sys.stderr, flush=True)
 
     suites = args.suite or (["all"] if args.report_only else ["ladder"])
+    tnt = TNT_SUITE in suites
+    if tnt and len(suites) > 1:
+        p.error(f"--suite {TNT_SUITE} runs alone (its runs and report differ from the DTU suites')")
     # the runs' backend: as given, else detected here (it decides the preset and the Dask GPU resource)
     arch = args.arch if args.arch in ("cpu", "cuda", "vulkan") else None
     preset = args.preset
@@ -93,7 +108,12 @@ def main(argv=None):
         log(f"preset {preset}: arch {arch} ({'a GPU' if arch in ('cuda', 'vulkan') else 'no GPU'} on this machine)")
     extra = shlex.split(args.run_args) + (["--arch", args.arch] if args.arch else [])
     try:
-        plan = build_plan(args.out, preset, args.scenes, args.seeds, suites, args.methods, extra)
+        if tnt:
+            plan = build_tnt_plan(args.out, preset, args.scenes or TNT_SCENES, args.seeds or TNT_SEEDS,
+                                  args.tnt_views, args.methods or TNT_BASES, extra)
+        else:
+            plan = build_plan(args.out, preset, args.scenes or DEFAULT_SCENES, args.seeds or DEFAULT_SEEDS, suites,
+                              args.methods, extra)
     except ValueError as err:
         p.error(str(err))
 
@@ -126,14 +146,19 @@ def main(argv=None):
                 + (", each run asks for the resource GPU=1" if engine.resources else "")
                 + (" (no worker offers it yet: the runs wait for one)" if engine.idle else ""))
         try:
-            outcomes = run_suite(plan, engine, on_result=lambda o: write_report(plan, o))
+            outcomes = run_suite(plan, engine, on_result=lambda o: (write_tnt_report if tnt else write_report)(plan, o))
         finally:
             engine.close()
-    maps = write_error_maps(Results(plan, outcomes), log=log)
-    results = write_report(plan, outcomes, error_maps=maps, wall_s=time.perf_counter() - start)
-    summary = {"out": str(plan.out), "preset": preset, "finished": results.count("finished"),
-               "failed": results.count("failed"), "pending": results.count("pending"),
-               "results": [str(plan.out / "results.md"), str(plan.out / "results.json")]}
+    if tnt:
+        records = write_tnt_report(plan, outcomes, wall_s=time.perf_counter() - start)
+        counts = {state: sum(r["status"] == state for r in records) for state in ("finished", "failed", "pending")}
+        written = ["tnt_results.md", "tnt_results.json"]
+    else:
+        maps = write_error_maps(Results(plan, outcomes), log=log)
+        results = write_report(plan, outcomes, error_maps=maps, wall_s=time.perf_counter() - start)
+        counts = {state: results.count(state) for state in ("finished", "failed", "pending")}
+        written = ["results.md", "results.json"]
+    summary = {"out": str(plan.out), "preset": preset, **counts, "results": [str(plan.out / w) for w in written]}
     if args.json:
         print(json.dumps(summary, indent=2))
     else:

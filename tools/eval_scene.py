@@ -2,8 +2,8 @@
 
     python tools/eval_scene.py --mesh MESH --dtu-gt DIR --scan N [--data SCENE] [--views 22,25,28]
         [--protocol none|fatesgs|sparserecon] [--vis-dir DIR] [--json]
-    python tools/eval_scene.py --mesh MESH --tnt-gt DIR --tnt-scene NAME [--tnt-log PRED.log]
-        [--no-align] [--json]
+    python tools/eval_scene.py --mesh MESH --tnt-gt DIR [--tnt-scene NAME] [--tau METRES]
+        [--tnt-log PRED.log] [--no-align] [--json]
 
 DTU: MESH is in world millimetres (as run_scene writes it); DIR is laid out like the official
 SampleSet (Points/stl/stl{N:03}_total.ply, ObsMask/ObsMask{N}_10.mat, ObsMask/Plane{N}.mat);
@@ -12,6 +12,8 @@ protocol (default fatesgs: 2DGS/FatesGS masks dilated by disk(24)). --vis-dir wr
 point clouds and a histogram.
 TNT: DIR holds <S>.ply, <S>.json (crop), <S>_trans.txt and <S>_COLMAP_SfM.log; MESH is in the COLMAP
 frame of --tnt-log (default: the GT COLMAP log itself, i.e. reconstructions from the given poses).
+The scene name S is DIR/scene.json's "tnt_name", else DIR's folder name (--tnt-scene overrides it);
+tau is --tau, else the official table's value for S, else DIR/scene.json's "tau".
 """
 
 import argparse
@@ -60,12 +62,16 @@ def run_dtu(args, mesh) -> dict:
 
 
 def run_tnt(args, mesh) -> dict:
-    from dpgs_ti.evaluation.tnt import evaluate_tnt, load_tnt_gt, read_trajectory_log
+    """The F-score of run_scene's own TNT evaluation (evaluation.tnt.evaluate_tnt_mesh), so that a
+    re-evaluation of a run's mesh.ply gives the metrics.json numbers."""
+    from dpgs_ti.evaluation.tnt import evaluate_tnt_mesh, find_tnt_ground_truth, read_trajectory_log
 
-    gt = load_tnt_gt(args.tnt_gt, args.tnt_scene)
-    pred_log = gt["trajectory"] if args.tnt_log is None else read_trajectory_log(args.tnt_log)
-    return evaluate_tnt(mesh, gt["points"], scene=args.tnt_scene, crop=gt["crop"], trajectory_pred=pred_log,
-                        trajectory_gt=gt["trajectory"], gt_trans=gt["trans"], align_to_gt=not args.no_align)
+    try:
+        source = find_tnt_ground_truth(args.tnt_gt, gt_dir=args.tnt_gt, scene=args.tnt_scene, tau=args.tau)
+        pred_log = None if args.tnt_log is None else read_trajectory_log(args.tnt_log)
+    except (FileNotFoundError, ValueError) as err:
+        raise SystemExit(f"error: {err}") from None
+    return evaluate_tnt_mesh(mesh, source, trajectory_pred=pred_log, align_to_gt=not args.no_align)
 
 
 def main():
@@ -79,18 +85,20 @@ def main():
                         help=f"culling protocol (default {CullConfig.default_protocol})")
     parser.add_argument("--vis-dir", default=None, help="write error-coloured clouds and a histogram here")
     parser.add_argument("--tnt-gt", default=None, help="Tanks and Temples evaluation folder")
-    parser.add_argument("--tnt-scene", default=None, help="Tanks and Temples scene name (selects tau)")
+    parser.add_argument("--tnt-scene", default=None,
+                        help="Tanks and Temples scene name, the stem of its files (default: DIR/scene.json's "
+                             "tnt_name, else DIR's name)")
+    parser.add_argument("--tau", type=float, default=None,
+                        help="TNT threshold in metres (default: the official table, else DIR/scene.json's tau)")
     parser.add_argument("--tnt-log", default=None, help="trajectory of the reconstruction (.log)")
     parser.add_argument("--no-align", action="store_true", help="TNT: score without the alignment")
     parser.add_argument("--arch", default=None, help="auto | cpu | cuda | vulkan (default: DPGS_ARCH or auto)")
     parser.add_argument("--json", action="store_true", help="print one JSON line")
     args = parser.parse_args()
     if (args.dtu_gt is None) == (args.tnt_gt is None):
-        raise SystemExit("give exactly one of --dtu-gt DIR (with --scan) or --tnt-gt DIR (with --tnt-scene)")
+        raise SystemExit("give exactly one of --dtu-gt DIR (with --scan) or --tnt-gt DIR")
     if args.dtu_gt is not None and args.scan is None:
         raise SystemExit("--dtu-gt needs --scan N")
-    if args.tnt_gt is not None and args.tnt_scene is None:
-        raise SystemExit("--tnt-gt needs --tnt-scene NAME")
 
     from dpgs_ti import arch
 
@@ -105,8 +113,9 @@ def main():
         print(f"points: {metrics['n_sampled']} sampled, {metrics['n_thinned']} thinned, {metrics['n_in_obs']} in the "
               f"ObsMask; GT {metrics['n_gt']} ({metrics['n_gt_above']} above the plane); {metrics['seconds']:.1f} s")
     else:
-        print(f"TNT {metrics['scene']} (tau {metrics['tau']} m): precision {metrics['precision']:.4f}, "
-              f"recall {metrics['recall']:.4f}, F-score {metrics['fscore']:.4f}")
+        from dpgs_ti.evaluation.tnt import summary_line
+
+        print(summary_line(metrics))
 
 
 if __name__ == "__main__":

@@ -63,6 +63,8 @@ def main(argv=None):
                    help="colmap-dense (PatchMatch fusion; default for a given scene) | colmap (sparse SIFT; "
                         "default for the built-in scene) | random | auto (colmap, else random, loudly) | PATH.ply")
     p.add_argument("--dtu-gt", help="DTU SampleSet folder (Points/stl, ObsMask) for the evaluation")
+    p.add_argument("--tnt-gt", help="Tanks and Temples evaluation folder (<S>.ply, <S>.json, <S>_trans.txt, "
+                                    "<S>_COLMAP_SfM.log) of a COLMAP scene (default: in or beside the scene folder)")
     p.add_argument("--out", default="out/run", help="output folder")
     p.add_argument("--seed", type=int, help="random seed")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
@@ -117,6 +119,7 @@ def main(argv=None):
                       normals=args.normals, normal_model=args.normal_model,
                       normal_model_preset=args.normal_model_preset,
                       normal_model_overrides=dict(args.normal_model_set), init=args.init, dtu_gt=args.dtu_gt,
+                      tnt_gt=args.tnt_gt,
                       resume=args.resume,
                       progress=not args.no_progress)
     try:
@@ -130,7 +133,11 @@ def main(argv=None):
     ev = metrics["evaluation"]
     print(f"done: {metrics['iterations']} iterations, {metrics['gaussians']} Gaussians, "
           f"{metrics['timings']['train_s']:.0f} s training, peak memory {metrics['peak_memory_mb']:.0f} MB")
-    if ev:
+    if ev and ev.get("kind") == "tnt":
+        from dpgs_ti.evaluation.tnt import summary_line
+
+        print(summary_line(ev))
+    elif ev:
         print(f"DTU Chamfer ({ev['protocol']} culling): accuracy {ev['accuracy']:.3f} mm, completeness "
               f"{ev['completeness']:.3f} mm, overall {ev['overall']:.3f} mm")
     print(f"outputs in {opts.out_dir}: mesh.ply gaussians.ply metrics.json previews/ loss_curve.png")

@@ -248,12 +248,113 @@ def evaluate_tnt(mesh_or_points, gt_points: np.ndarray, scene: str | None = None
 
 def load_tnt_gt(gt_dir, scene: str) -> dict:
     """<S>.ply, <S>.json, <S>_trans.txt and <S>_COLMAP_SfM.log from a TNT evaluation folder."""
-    gt_dir = Path(gt_dir)
-    paths = {"points": gt_dir / f"{scene}.ply", "crop": gt_dir / f"{scene}.json",
-             "trans": gt_dir / f"{scene}_trans.txt", "log": gt_dir / f"{scene}_COLMAP_SfM.log"}
+    paths = tnt_files(gt_dir, scene)
     for what, path in paths.items():
         if not path.is_file():
             raise FileNotFoundError(f"Tanks and Temples ground truth for {scene}: missing {what} file {path}")
     return {"points": np.asarray(trimesh.load(paths["points"], process=False).vertices, dtype=np.float64),
             "crop": CropVolume.read(paths["crop"]), "trans": np.loadtxt(paths["trans"]).reshape(4, 4),
             "trajectory": read_trajectory_log(paths["log"])}
+
+
+# -- where a scene's ground truth is, its name and its tau ---------------------------------------
+SCENE_JSON = "scene.json"  # a scene's description; the synthetic TNT scene states tnt_name and tau in it
+TAU_SOURCES = "--tau, the known Tanks and Temples table, or a scene.json beside the ground truth stating \"tau\""
+
+
+@dataclass(frozen=True)
+class TntGroundTruth:
+    """Where one scene's TNT evaluation files are: gt_dir holds <scene>.ply, <scene>.json, <scene>_trans.txt
+    and <scene>_COLMAP_SfM.log; tau (metres) and where it came from ("--tau", "table", "scene.json")."""
+
+    gt_dir: Path
+    scene: str
+    tau: float
+    tau_source: str
+
+
+def tnt_scene_name(folder) -> str:
+    """The TNT file stem of a scene folder: scene.json's "tnt_name" when it states one, else the
+    folder's name (an official TNT folder Barn/ holds Barn.ply)."""
+    folder = Path(folder)
+    info = _scene_json(folder)
+    return str(info["tnt_name"]) if info.get("tnt_name") else folder.resolve().name
+
+
+def _scene_json(folder: Path) -> dict:
+    path = folder / SCENE_JSON
+    if not path.is_file():
+        return {}
+    try:
+        info = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    return info if isinstance(info, dict) else {}
+
+
+def scene_tau(scene: str, gt_dir, tau: float | None = None, cfg: TNTConfig = TNTConfig()) -> tuple[float, str]:
+    """(tau in metres, its source): ``tau`` when given, else the toolbox's table, else the "tau" of
+    gt_dir/scene.json. ValueError naming the three ways when none applies."""
+    if tau is not None:
+        if not float(tau) > 0:
+            raise ValueError(f"tau must be a positive length in metres, got {tau}")
+        return float(tau), "--tau"
+    table = dict(cfg.tau)
+    if scene in table:
+        return float(table[scene]), "table"
+    stated = _scene_json(Path(gt_dir)).get("tau")
+    if stated is not None:
+        if not isinstance(stated, (int, float)) or not stated > 0:
+            raise ValueError(f"{Path(gt_dir) / SCENE_JSON}: \"tau\" must be a positive number of metres, got {stated!r}")
+        return float(stated), SCENE_JSON
+    raise ValueError(f"no Tanks and Temples tau for scene {scene!r}: give it by {TAU_SOURCES} "
+                     f"(known scenes: {', '.join(table)})")
+
+
+def tnt_files(gt_dir, scene: str) -> dict:
+    """{what: path} of the four evaluation files load_tnt_gt reads."""
+    gt_dir = Path(gt_dir)
+    return {"points": gt_dir / f"{scene}.ply", "crop": gt_dir / f"{scene}.json",
+            "trans": gt_dir / f"{scene}_trans.txt", "log": gt_dir / f"{scene}_COLMAP_SfM.log"}
+
+
+def find_tnt_ground_truth(scene_folder, gt_dir=None, scene: str | None = None,
+                          tau: float | None = None) -> TntGroundTruth | None:
+    """The TNT ground truth of a COLMAP scene folder: in gt_dir when given (an error names the missing
+    files), else in the scene folder itself or beside it (its parent folder); None when neither has
+    it. scene: the file stem, default tnt_scene_name(scene_folder); tau: see scene_tau (checked here,
+    so that a run fails before training)."""
+    scene = scene or tnt_scene_name(scene_folder)
+    candidates = [Path(gt_dir)] if gt_dir is not None else [Path(scene_folder), Path(scene_folder).resolve().parent]
+    for folder in candidates:
+        if all(p.is_file() for p in tnt_files(folder, scene).values()):
+            value, source = scene_tau(scene, folder, tau)
+            return TntGroundTruth(folder, scene, value, source)
+    if gt_dir is not None:
+        missing = [str(p) for p in tnt_files(gt_dir, scene).values() if not p.is_file()]
+        raise FileNotFoundError(f"Tanks and Temples ground truth for {scene} in {gt_dir}: missing {', '.join(missing)}")
+    return None
+
+
+def evaluate_tnt_mesh(mesh: trimesh.Trimesh, source: TntGroundTruth, trajectory_pred: np.ndarray | None = None,
+                      align_to_gt: bool = True, cfg: TNTConfig = TNTConfig()) -> dict:
+    """evaluate_tnt of a mesh in the COLMAP frame against ``source``; trajectory_pred: the
+    reconstruction's (K, 4, 4) camera-to-world poses, default the GT COLMAP log (a reconstruction from
+    the given poses). Adds "kind": "tnt", "gt_dir", "tau_source" and "alignment" (what aligned it)."""
+    gt = load_tnt_gt(source.gt_dir, source.scene)
+    given = trajectory_pred is not None
+    pred_log = trajectory_pred if given else gt["trajectory"]
+    metrics = evaluate_tnt(mesh, gt["points"], scene=source.scene, tau=source.tau, crop=gt["crop"],
+                           trajectory_pred=pred_log, trajectory_gt=gt["trajectory"], gt_trans=gt["trans"],
+                           align_to_gt=align_to_gt, cfg=cfg)
+    alignment = ("none (scored as given)" if not align_to_gt else
+                 f"RANSAC similarity of the {'given' if given else 'GT COLMAP'} trajectory's camera centres to "
+                 f"the GT ones after {source.scene}_trans.txt, then {len(cfg.icp_stages)} scaled ICP stages")
+    return {"kind": "tnt", **metrics, "gt_dir": str(source.gt_dir), "tau_source": source.tau_source,
+            "alignment": alignment}
+
+
+def summary_line(metrics: dict) -> str:
+    """One line of text for an evaluate_tnt_mesh result."""
+    return (f"TNT {metrics['scene']} (tau {metrics['tau']:g} m, from {metrics['tau_source']}): precision "
+            f"{metrics['precision']:.4f}, recall {metrics['recall']:.4f}, F-score {metrics['fscore']:.4f}")
