@@ -300,6 +300,12 @@ class PointInitConfig:
     opacity: float = 0.1  # inverse_sigmoid(0.1) [method §2.8]
     neighbours: int = 3  # scale = sqrt(mean squared distance to the 3 nearest points) [method §2.8]
     min_squared_distance: float = 1e-7  # 3DGS clamp_min(distCUDA2, 1e-7) for duplicate points
+    # The dense (PatchMatch) cloud is averaged on a voxel grid whose edge is this many training pixels
+    # at the cloud's median depth (scenes.init_points.thin_to_training_pixels; 0 = keep every point).
+    # A fusion holds ~1 point per consistent pixel per view (125K at 400x300, 3 views, 1.4-1.7 s/it);
+    # one point per 2x2 pixels of surface, however many views saw it, is about the density of the
+    # demo's sparse SIFT cloud (15-17K) and leaves the rest to densification [issue 15].
+    dense_voxel_px: float = 2.0
 
 
 @dataclass(frozen=True)

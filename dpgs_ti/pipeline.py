@@ -360,7 +360,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     from dpgs_ti.io.ply import write_gaussians_ply
     from dpgs_ti.io.ply import to_world
     from dpgs_ti.train import Trainer
-    from scenes.init_points import initial_points
+    from scenes.init_points import initial_points, thin_to_training_pixels
 
     out_dir = Path(opts.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -381,13 +381,16 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
 
     t = time.perf_counter()
     if opts.init == "colmap-dense":
-        points = initial_points(scene, scene.meta["patchmatch"]["ply"])
+        points = thin_to_training_pixels(initial_points(scene, scene.meta["patchmatch"]["ply"]), scene,
+                                         cfg.init.dense_voxel_px)
         points.method = points.requested = "colmap-dense"
     else:
         points = initial_points(scene, opts.init, work_dir=out_dir / "init")
     timings["init_s"] = time.perf_counter() - t
+    thinning = points.stats.get("thinning")
     _log(f"initial points: {len(points)} from {points.method}"
-         + (f" (fell back: {points.fallback_reason})" if points.fallback_reason else ""))
+         + (f" (fell back: {points.fallback_reason})" if points.fallback_reason else "")
+         + (f" (thinned from {thinning['points_before']}: {thinning['rule']})" if thinning else ""))
 
     trainer = Trainer(scene, points.xyz, np.clip(points.rgb, 0, 1), cfg)
     if opts.resume:
@@ -429,7 +432,8 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         "timings": timings, "peak_memory_mb": peak_memory_mb(), "gaussians": trainer.store.count,
         "final_losses": last.losses if last else None, "init": {"method": points.method, "requested": points.requested,
                                                                  "fallback_reason": points.fallback_reason,
-                                                                 "points": len(points)},
+                                                                 "points": len(points),
+                                                                 "thinning": points.stats.get("thinning")},
         "psnr_inputs": trainer.input_psnr(),
         "depth_error_median": {"start": depth_error_initial, "final": median_depth_error(trainer, scene)},
         "scale_mat_center": scene.unit_center.tolist(), "scale_mat_radius": scene.unit_scale,

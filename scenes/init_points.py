@@ -7,6 +7,8 @@ points in the visual hull. Which one was used is always recorded in ``InitialPoi
 * ``ply_points``: a PLY in the scene's world frame (e.g. a MASt3R dense cloud).
 * ``random_hull_points``: uniform in the unit sphere, kept where the point falls inside the image and
   the mask (when the view has one) of every view.
+* ``thin_to_training_pixels``: a voxel-grid thinning of a dense cloud (the PatchMatch fusion) to
+  what the training resolution can use.
 * ``initial_points(scene, init)`` picks one; ``init="auto"`` tries COLMAP and falls back to random
   points with a warning, recording the reason in ``fallback_reason``.
 
@@ -220,6 +222,46 @@ def write_ply(path, points: InitialPoints) -> Path:
     rgb8 = np.clip(np.round(points.rgb * 255.0), 0, 255).astype(np.uint8)
     trimesh.PointCloud(points.xyz, colors=rgb8).export(path)
     return path
+
+
+def training_pixel_footprint(xyz: np.ndarray, scene: Scene) -> float:
+    """World-unit size of one training pixel at the cloud's distance: the median, over every view
+    and every point (N, 3, world) in front of it, of z / f (f = the mean of fx and fy)."""
+    sizes = []
+    for view in scene.views:
+        cam = view.camera
+        z = (xyz @ cam.R.T + cam.t)[:, 2]
+        sizes.append(z[z > 0] / (0.5 * (cam.fx + cam.fy)))
+    sizes = np.concatenate(sizes)
+    if len(sizes) == 0:
+        raise ValueError(f"{scene.source}: no initial point lies in front of any camera")
+    return float(np.median(sizes))
+
+
+def thin_to_training_pixels(points: InitialPoints, scene: Scene, voxel_px: float) -> InitialPoints:
+    """Average the points (and colours) in each cell of a world-aligned voxel grid whose edge is
+    ``voxel_px`` training pixels at the cloud's distance (training_pixel_footprint).
+
+    A dense fusion has about one point per consistent pixel of every view, and a surface seen by k
+    views appears k times; after thinning a surface patch holds one point per voxel_px x voxel_px
+    training pixels however many views saw it. voxel_px <= 0 returns the points unchanged.
+    The result records the counts and the voxel edge in ``stats["thinning"]``."""
+    if voxel_px <= 0 or len(points) == 0:
+        return points
+    edge = voxel_px * training_pixel_footprint(points.xyz, scene)
+    cells = np.floor((points.xyz - points.xyz.min(axis=0)) / edge).astype(np.int64)
+    _, cell_of, counts = np.unique(cells, axis=0, return_inverse=True, return_counts=True)
+    cell_of = cell_of.ravel()
+
+    def cell_mean(values):
+        return np.stack([np.bincount(cell_of, weights=values[:, k]) for k in range(values.shape[1])], axis=1) \
+            / counts[:, None]
+
+    stats = dict(points.stats, thinning={"rule": f"voxel edge = {voxel_px:g} training pixels at the median depth",
+                                         "voxel_px": voxel_px, "voxel_world": edge, "points_before": len(points),
+                                         "points_after": int(len(counts))})
+    return InitialPoints(cell_mean(points.xyz), cell_mean(points.rgb.astype(np.float64)).astype(np.float32),
+                         points.method, points.requested, points.fallback_reason, stats)
 
 
 def initial_points(scene: Scene, init: str = "auto", work_dir: Path | None = None,

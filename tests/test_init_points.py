@@ -16,7 +16,8 @@ import skimage.data
 from dpgs_ti.config import ColmapInitConfig, RandomInitConfig
 from tests.plane_scene import DISC_RADIUS_MM, plane_cameras, value_noise, write_dtu
 from scenes import load_scene
-from scenes.init_points import ColmapInitError, colmap_points, initial_points, ply_points, random_hull_points, write_ply
+from scenes.init_points import (ColmapInitError, InitialPoints, colmap_points, initial_points, ply_points,
+                                random_hull_points, thin_to_training_pixels, write_ply)
 from scenes.motorcycle import load_motorcycle
 from scenes.scene import Scene
 
@@ -127,6 +128,31 @@ def test_random_points_report_an_empty_hull(plane):
     views = [dataclasses.replace(v, mask=np.zeros_like(v.mask)) for v in plane.views]
     with pytest.raises(ValueError, match="visual hull is \\(nearly\\) empty"):
         random_hull_points(dataclasses.replace(plane, views=views), RandomInitConfig(batch=1000, max_rounds=3))
+
+
+def test_thinning_keeps_one_point_per_voxel_of_two_training_pixels(plane):
+    """A lattice on the plane z = 0, 4 x 4 points per pixel footprint: the voxel edge is 2 pixels at the
+    median z-depth over the views (from Camera.project), each occupied cell gives one point, the mean
+    of its points, and a colour linear in x averages to the colour at that mean."""
+    depths = np.concatenate([plane.views[k].camera.project(np.zeros((1, 3)))[1] for k in range(3)])
+    step = float(np.median(depths)) / plane.views[0].camera.fx / 4.0
+    grid = np.arange(-60, 61) * step
+    x, y = np.meshgrid(grid, grid)
+    xyz = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+    rgb = np.repeat(((xyz[:, :1] - grid[0]) / (grid[-1] - grid[0])).astype(np.float32), 3, axis=1)
+    thinned = thin_to_training_pixels(InitialPoints(xyz, rgb, "ply", "cloud.ply"), plane, 2.0)
+    edge = thinned.stats["thinning"]["voxel_world"]
+    fx_fy = [0.5 * (v.camera.fx + v.camera.fy) for v in plane.views]
+    per_point = np.concatenate([v.camera.project(xyz)[1] / f for v, f in zip(plane.views, fx_fy)])
+    assert edge == pytest.approx(2.0 * np.median(per_point), rel=1e-9)
+    cells = {(int(a), int(b)) for a, b in np.floor((xyz[:, :2] - grid[0]) / edge)}
+    assert len(thinned) == len(cells) and thinned.stats["thinning"]["points_before"] == len(xyz)
+    assert 55 < len(xyz) / len(thinned) < 70  # 8 x 8 lattice points per cell of 2 x 2 pixels (edges partial)
+    cell_of = np.floor((thinned.xyz[:, :2] - grid[0]) / edge)
+    assert {(int(a), int(b)) for a, b in cell_of} == cells  # each mean lies in its own cell
+    expected_rgb = (thinned.xyz[:, 0] - grid[0]) / (grid[-1] - grid[0])
+    assert np.abs(thinned.rgb[:, 0] - expected_rgb).max() < 1e-5
+    assert thin_to_training_pixels(thinned, plane, 0.0) is thinned
 
 
 def test_ply_round_trip_and_init_choices(tmp_path, plane_colmap, plane):
