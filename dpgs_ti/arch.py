@@ -6,10 +6,17 @@ kernels cannot follow such a switch).
 
 Precedence: an explicit argument, then the environment (``DPGS_ARCH``, ``DPGS_DTYPE``), then the
 defaults (``auto`` and ``f32``). ``auto`` picks CUDA when Taichi finds it and the CPU otherwise.
+The ``auto`` probe is quiet: without a CUDA driver library it starts the CPU directly (Taichi's
+"libcuda.so lib not found" and "falling back to CPU" warnings are for a backend that was asked
+for, not for a probe); ``Settings.describe()`` is the one line a tool prints about it.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import ctypes.util
+import io
 import os
 from dataclasses import dataclass
 
@@ -26,6 +33,13 @@ class Settings:
     arch: str  # resolved backend: "cpu", "cuda" or "vulkan"
     dtype: str  # "f32" or "f64"
     debug: bool
+    requested: str = ""  # the arch asked for ("auto", "cpu", ...)
+    reason: str = ""  # why auto chose what it chose
+
+    def describe(self) -> str:
+        """One line: the backend in use, and for auto why."""
+        how = f"arch={self.requested}: {self.reason}" if self.reason else f"arch={self.requested or self.arch}"
+        return f"Taichi {'.'.join(map(str, ti.__version__))} on {self.arch} ({how}), {self.dtype}"
 
     @property
     def real(self):
@@ -51,20 +65,40 @@ def _resolve(value: str | None, env: str, default: str, allowed: tuple) -> str:
     return chosen
 
 
-def _start(arch: str, real, debug: bool) -> str:
-    def start(backend):
-        ti.init(arch=backend, default_fp=real, debug=debug, offline_cache=True, log_level=ti.WARN,
-                unrolling_limit=0)
+def cuda_driver_present() -> bool:
+    """Whether the CUDA driver library (libcuda) can be loaded, without starting Taichi."""
+    for name in filter(None, ("libcuda.so.1", "libcuda.so", ctypes.util.find_library("cuda"))):
+        try:
+            ctypes.CDLL(name)
+            return True
+        except OSError:
+            continue
+    return False
+
+
+def _start(arch: str, real, debug: bool) -> tuple[str, str]:
+    """Start Taichi; returns (the backend running, for auto the reason)."""
+    def start(backend, log_level=ti.WARN):
+        # Taichi prints "[Taichi] Starting on arch=..." on stdout: Settings.describe() says it instead
+        with contextlib.redirect_stdout(io.StringIO()):
+            ti.init(arch=backend, default_fp=real, debug=debug, offline_cache=True, log_level=log_level,
+                    unrolling_limit=0)
+        ti.set_logging_level(ti.WARN)
         return ti.lang.impl.current_cfg().arch
 
     if arch == "auto":
-        # Taichi falls back to the CPU by itself when CUDA is missing; report what it chose.
-        return "cuda" if start(ti.cuda) == ti.cuda else "cpu"
+        if not cuda_driver_present():
+            start(ti.cpu)
+            return "cpu", "no CUDA driver (libcuda) found"
+        # a driver but perhaps no device: Taichi falls back to the CPU itself, quietly here
+        if start(ti.cuda, log_level=ti.ERROR) == ti.cuda:
+            return "cuda", "CUDA found"
+        return "cpu", "a CUDA driver is installed but Taichi could not start CUDA (try --arch cuda to see why)"
     backend = {"cpu": ti.cpu, "cuda": ti.cuda, "vulkan": ti.vulkan}[arch]
     got = start(backend)
     if got != backend:
         raise RuntimeError(f"arch={arch!r} was requested but Taichi could not start it (it chose {got})")
-    return arch
+    return arch, ""
 
 
 _destroyed_trees: set = set()
@@ -117,9 +151,9 @@ def init(arch: str | None = None, dtype: str | None = None, debug: bool = False)
             )
         return _settings
     real = ti.f64 if dtype == "f64" else ti.f32
-    resolved = _start(arch, real, debug)
+    resolved, reason = _start(arch, real, debug)
     _skip_destroyed_trees()
-    _settings = Settings(arch=resolved, dtype=dtype, debug=debug)
+    _settings = Settings(arch=resolved, dtype=dtype, debug=debug, requested=arch, reason=reason)
     return _settings
 
 

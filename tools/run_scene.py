@@ -14,6 +14,7 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "false")  # the arch line below names the version
 
 from dpgs_ti.config import NORMAL_MODEL_PRESETS, PRESETS  # noqa: E402
 
@@ -112,7 +113,7 @@ def main(argv=None):
             check_config(normal_model_preset(args.normal_model_preset, dict(args.normal_model_set)))
         except ValueError as err:
             p.error(str(err))
-    arch.init(arch=args.arch)
+    print(arch.init(arch=args.arch).describe(), file=sys.stderr, flush=True)
     opts = RunOptions(scene=args.scene, out_dir=args.out, views=args.views, n_views=args.n_views,
                       normals=args.normals, normal_model=args.normal_model,
                       normal_model_preset=args.normal_model_preset,
