@@ -226,6 +226,9 @@ def test_report_numbers_equal_numpy_on_fabricated_runs(tmp_path):
     assert re.search(rf"\| `full` \| {len(trains)} \| {np.mean(trains):.0f} ± {np.std(trains, ddof=1):.0f} \|", md)
     assert "## Failed runs (1)" in md and "boom" in md and "`fatesgs`" in md
     assert {r["status"] for r in saved["runs"]} == {"finished", "failed", "pending"}
+    # run folders relative to the output folder, so that results.json travels between machines
+    assert [tmp_path / r["folder"] for r in saved["runs"]] == [run.folder for run in plan.runs]
+    assert all(not Path(r["folder"]).is_absolute() for r in saved["runs"])
     for scene in scenes:
         assert (tmp_path / "plots" / f"chamfer_{scene}.png").stat().st_size > 0
     best_worst = report.best_and_worst(report.Results(plan, outcomes))

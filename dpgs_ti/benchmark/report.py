@@ -16,6 +16,7 @@ missing a scene is left out of that column (and the column says how many seeds i
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -27,9 +28,14 @@ from dpgs_ti.config import PAPER_EFFICIENCY
 CHECK = "✓"
 
 
-def run_record(run, outcome: dict) -> dict:
-    """The key numbers of one run (None where the run has no such number)."""
-    record = {"scene": run.scene, "method": run.method, "seed": run.seed, "folder": str(run.folder),
+def relative_to(path, out) -> str | None:
+    """``path`` relative to the benchmark output folder ``out`` (results files travel between machines)."""
+    return None if path is None else os.path.relpath(Path(path), Path(out))
+
+
+def run_record(run, outcome: dict, out) -> dict:
+    """The key numbers of one run (None where the run has no such number); paths relative to ``out``."""
+    record = {"scene": run.scene, "method": run.method, "seed": run.seed, "folder": relative_to(run.folder, out),
               "status": outcome["status"]}
     if outcome["status"] == "finished":
         m = outcome["metrics"]
@@ -52,7 +58,7 @@ def run_record(run, outcome: dict) -> dict:
     elif outcome["status"] == "failed":
         error = outcome.get("error") or {}
         record.update({"returncode": error.get("returncode"), "exception": error.get("exception"),
-                       "log_tail": error.get("log_tail", []), "log": error.get("log")})
+                       "log_tail": error.get("log_tail", []), "log": relative_to(error.get("log"), out)})
     return record
 
 
@@ -70,7 +76,7 @@ class Results:
 
     def __init__(self, plan: Plan, outcomes: dict):
         self.plan = plan
-        self.records = [run_record(run, outcomes.get(run.key, {"status": "pending"})) for run in plan.runs]
+        self.records = [run_record(run, outcomes.get(run.key, {"status": "pending"}), plan.out) for run in plan.runs]
         self._index = {(r["scene"], r["method"], r["seed"]): r for r in self.records}
 
     def value(self, scene: str, method: str, seed: int, key: str):
