@@ -583,6 +583,18 @@ class CullConfig:
 
 
 @dataclass(frozen=True)
+class HeldoutConfig:
+    """PSNR and SSIM on views not trained on (novel views, what sparse-view papers compare) [issue 15]."""
+
+    # the test views of the DTU sparse-view split (pixelNeRF / RegNeRF: train 25 22 28 40 44 48 0 8 13,
+    # 15 views excluded for their background, these 25 tested)
+    dtu_test_views: tuple = (1, 2, 9, 10, 11, 12, 14, 15, 23, 24, 26, 27, 29, 30, 31, 32, 33, 34, 35, 41, 42, 43,
+                             45, 46, 47)
+    count: int = 7  # views evaluated, evenly spaced through the candidates: cheap, at the training resolution
+    ssim_sigma: float = 1.5  # 11x11 Gaussian window, sigma 1.5, as the training SSIM (3DGS)
+
+
+@dataclass(frozen=True)
 class TNTConfig:
     """The Tanks and Temples toolbox (F-score at tau, alignment) [eval §1.5]. Lengths in metres."""
 

@@ -142,9 +142,20 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
         width, height = cfg.resolution
         scene_root = out_dir / "scene"
         folder = scene_root / DEFAULT_SCENE
-        if not (folder / "scene.json").exists():
-            _log(f"generating the default synthetic scene '{DEFAULT_SCENE}' at {width}x{height} in {folder}")
-            make_scene(DEFAULT_SCENE, scene_root, width=width, height=height, seed=0)
+        info = folder / "scene.json"
+        # depth and normal maps only of the views trained on (the full set is 49 views' worth);
+        # a scene written earlier for other views is rewritten with theirs too
+        written = json.loads(info.read_text()).get("map_views", "all") if info.exists() else []
+        wanted = set(opts.views or DEFAULT_VIEWS)
+        if written != "all" and not wanted <= set(written):
+            map_views = sorted(wanted | set(written))
+            _log(f"generating the default synthetic scene '{DEFAULT_SCENE}' at {width}x{height} in {folder} "
+                 f"(about 20 s; depth and normal maps of the views {map_views} only, tools/make_scene.py writes "
+                 f"every view's)")
+            t = time.perf_counter()
+            make_scene(DEFAULT_SCENE, scene_root, width=width, height=height, seed=0, map_views=map_views,
+                       progress=_log)
+            _log(f"scene written in {time.perf_counter() - t:.0f} s")
     else:
         folder = Path(opts.scene)
         if not folder.is_dir():
@@ -206,6 +217,29 @@ def median_depth_error(trainer, scene) -> float | None:
     return float(np.median(np.concatenate(errors)))
 
 
+def load_heldout_views(folder: Path, scene, downscale: int) -> list:
+    """(View, training-frame camera) of the held-out views of a DTU-layout scene
+    (evaluation.views.choose_heldout_views), photos and masks only, at the training resolution;
+    [] for other layouts or when every view is trained on."""
+    from dpgs_ti.evaluation.views import choose_heldout_views
+    from scenes.dtu import IMAGE_SUFFIXES, is_dtu_folder
+    from scenes.load import load_scene
+
+    if not is_dtu_folder(folder):
+        return []
+    n_images = sum(1 for f in (folder / "image").iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+    picks = choose_heldout_views(n_images, [v.index for v in scene.views])
+    if not picks:
+        return []
+    heldout = load_scene(folder, views=picks, downscale=downscale, normals=None, ground_truth=False)
+    size = (scene.views[0].camera.width, scene.views[0].camera.height)
+    if not np.allclose(heldout.scale_mat, scene.scale_mat) or any(
+            (v.camera.width, v.camera.height) != size for v in heldout.views):
+        _log(f"held-out views {picks}: another scale_mat or image size than the training views; not evaluated")
+        return []
+    return list(zip(heldout.views, heldout.unit_cameras()))
+
+
 # -- stage 2: training with checkpoints -----------------------------------------------------------
 def _save(trainer, path: Path):
     from dpgs_ti.io.checkpoint import save_checkpoint
@@ -223,17 +257,31 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
         interrupted.append(signum)
 
     previous = signal.signal(signal.SIGINT, on_sigint)
-    bar = tqdm(total=cfg.iterations, initial=trainer.iteration, disable=not progress, unit="it",
-               dynamic_ncols=True, file=sys.stderr)
+    bar = None  # made after the first iteration, so that its rate and ETA leave out the compilation
+    latest_psnr = {}  # view -> PSNR of its latest iteration: the bar shows their mean, not one view's
+    active = {name for name, on in trainer.active_terms(trainer.iteration + 1).items() if on}
+    if trainer.iteration < cfg.iterations:
+        _log(f"iteration {trainer.iteration + 1}: compiling the Taichi kernels (about 2 min on a cold cache, "
+             f"seconds once cached); the progress bar starts after it")
     try:
         while trainer.iteration < cfg.iterations:
+            now = {name for name, on in trainer.active_terms(trainer.iteration + 1).items() if on}
+            if now - active:
+                (bar.write if bar else _log)(f"iteration {trainer.iteration + 1}: {', '.join(sorted(now - active))} "
+                                             f"on (the first use compiles its kernels)")
+            active = now
             record = trainer.step()
             losses = record.losses
-            bar.update(1)
-            terms = " ".join(f"{name} {losses[name]:.4g}" for name in ("rgb", "dp", "ds", "normal", "geo", "ncc")
-                             if name in losses)
-            bar.set_postfix_str(f"loss {losses['total']:.4f} {terms} psnr {losses['psnr']:.2f} G {record.gaussians}",
-                                refresh=False)
+            if bar is None:
+                _log(f"first iteration in {record.seconds:.1f} s")
+                bar = tqdm(total=cfg.iterations, initial=trainer.iteration, disable=not progress, unit="it",
+                           dynamic_ncols=True, file=sys.stderr)
+            else:
+                bar.update(1)
+            latest_psnr[record.view] = losses["psnr"]
+            terms = " ".join(f"{name} {value:.3g}" for name, value in losses.items() if name not in ("total", "psnr"))
+            bar.set_postfix_str(f"loss {losses['total']:.4f} = {terms} | psnr {np.mean(list(latest_psnr.values())):.2f} "
+                                f"(mean of {len(latest_psnr)} views) G {record.gaussians}", refresh=False)
             if cfg.checkpoint_interval > 0 and trainer.iteration % cfg.checkpoint_interval == 0:
                 _save(trainer, checkpoint)
             if interrupted:
@@ -242,7 +290,8 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
                                   f"(continue with --resume)")
         _save(trainer, checkpoint)
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
         signal.signal(signal.SIGINT, previous)
 
 
@@ -308,21 +357,25 @@ def write_previews(trainer, scene, folder: Path):
         depth = np.where(alpha > 0.5, d["depth"], np.nan)
         normal = d["normal"] / np.maximum(np.linalg.norm(d["normal"], axis=-1, keepdims=True), 1e-12)
         panels = [("photo", view.image, None), ("render", np.clip(d["color"], 0, 1), None),
-                  ("depth (unit sphere)", depth, "viridis"), ("normal", 0.5 - 0.5 * normal, None)]
-        for key, title in (("confidence_mask", "confidence > tau"), ("propagated_mask", "propagated mask"),
-                           ("abnormal_edges", "abnormal depth edges")):
+                  ("depth, unit sphere\n(white: alpha <= 0.5, no surface)", depth, "viridis"),
+                  ("normal (camera frame)", 0.5 - 0.5 * normal, None)]
+        for key, title in (("confidence_mask", "confidence > tau\n(white: anchor pixels)"),
+                           ("propagated_mask", "propagated depth\n(white: supervised by L_dp)"),
+                           ("abnormal_edges", "abnormal depth edges\n(white: smoothed by L_ds)")):
             if key in d:
                 panels.append((title, d[key].astype(float), "gray"))
         cols = 4
         rows = -(-len(panels) // cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.2 * rows))
+        # constrained layout keeps each title clear of the row above and leaves room for the colour bar
+        fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.6 * rows), layout="constrained")
         for ax in np.ravel(axes):
             ax.axis("off")
         for ax, (title, img, cmap) in zip(np.ravel(axes), panels):
-            ax.imshow(img, cmap=cmap)
-            ax.set_title(title)
+            shown = ax.imshow(img, cmap=cmap)
+            ax.set_title(title, fontsize=10)
+            if img is depth:
+                fig.colorbar(shown, ax=ax, shrink=0.8, label="z-depth (unit sphere)")
         fig.suptitle(f"view {view.name or view.index}")
-        fig.tight_layout()
         path = folder / f"view_{view.index:03d}.png"
         fig.savefig(path, dpi=80)
         plt.close(fig)
@@ -346,9 +399,15 @@ def plot_loss_curve(history, path: Path):
     ax.set_xlabel("iteration")
     ax.legend()
     ax.set_title("loss terms (weighted)")
-    ax2.plot(its, [r.losses["psnr"] for r in history.records], lw=0.8)
+    latest, running = {}, []
+    for r in history.records:
+        latest[r.view] = r.losses["psnr"]
+        running.append(np.mean(list(latest.values())))
+    ax2.plot(its, [r.losses["psnr"] for r in history.records], lw=0.5, alpha=0.4, label="the iteration's view")
+    ax2.plot(its, running, lw=1.2, label="mean over views (latest of each)")
     ax2.set_xlabel("iteration")
-    ax2.set_title("PSNR of the trained view (dB)")
+    ax2.legend()
+    ax2.set_title("PSNR of the training views (dB)")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -421,6 +480,18 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         timings["eval_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
+    from dpgs_ti.evaluation.views import heldout_metrics
+
+    heldout_views = load_heldout_views(folder, scene, scene.meta["training_downscale"])
+    heldout = heldout_metrics(lambda cam: trainer.render_view(0, camera=cam)["color"], heldout_views) \
+        if heldout_views else None
+    psnr_inputs = trainer.input_psnr()
+    _log(f"PSNR of the {len(psnr_inputs)} training views {np.mean(psnr_inputs):.2f} dB; "
+         + (f"{len(heldout['views'])} held-out views {heldout['views']}: PSNR {heldout['psnr']:.2f} dB, "
+            f"SSIM {heldout['ssim']:.3f}" if heldout else "no held-out views"))
+    timings["heldout_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
     write_previews(trainer, scene, out_dir / "previews")
     plot_loss_curve(trainer.history, out_dir / "loss_curve.png")
     timings["report_s"] = time.perf_counter() - t
@@ -434,7 +505,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
                                                                  "fallback_reason": points.fallback_reason,
                                                                  "points": len(points),
                                                                  "thinning": points.stats.get("thinning")},
-        "psnr_inputs": trainer.input_psnr(),
+        "psnr_inputs": psnr_inputs, "heldout": heldout,
         "depth_error_median": {"start": depth_error_initial, "final": median_depth_error(trainer, scene)},
         "scale_mat_center": scene.unit_center.tolist(), "scale_mat_radius": scene.unit_scale,
         "normal_prior": scene.meta["prior_used"], "normal_model": scene.meta["normal_model"],
@@ -443,4 +514,18 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         "config": as_dict(cfg),
     }
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
+    write_run_report(out_dir, metrics)
     return metrics
+
+
+def write_run_report(out_dir: Path, metrics: dict) -> Path:
+    """report.html, with the error map (error_map.png) drawn first when the run has a DTU evaluation."""
+    from dpgs_ti.report import write_report
+
+    if metrics["evaluation"]:
+        from dpgs_ti.benchmark.plots import error_map
+
+        error_map(out_dir, out_dir / "error_map.png", title=f"{Path(metrics['scene']).name}, views {metrics['views']}")
+    path = write_report(out_dir, metrics)
+    _log(f"report: {path}")
+    return path

@@ -226,10 +226,11 @@ class Trainer:
         return record
 
     # -- outputs --------------------------------------------------------------------------------
-    def render_view(self, view: int, slot: int = REF_SLOT) -> dict:
-        """Render training view ``view`` (no gradients) and return the slot's outputs as numpy
-        (colour, alpha, normal, dist, depth in unit-sphere units)."""
-        self.renderer.render(self.store, self.cameras[view], slot,
+    def render_view(self, view: int, slot: int = REF_SLOT, camera: Camera | None = None) -> dict:
+        """Render training view ``view`` (or ``camera``, training frame, at most the training size; no
+        gradients) and return the slot's outputs as numpy (colour, alpha, normal, dist, depth in
+        unit-sphere units)."""
+        self.renderer.render(self.store, self.cameras[view] if camera is None else camera, slot,
                              sh_degree=active_sh_degree(self.iteration, self.cfg.optim, self.store.sh_degree))
         return self.frames.to_numpy(slot)
 

@@ -105,13 +105,14 @@ def _one_of(candidates: list[Path], what: str) -> Path:
 
 def load_dtu(path, views=None, downscale=1, normals=None, cameras_file: str | None = None,
              config: SceneLoadConfig = SceneLoadConfig(),
-             prior_config: NormalPriorConfig = NormalPriorConfig()) -> Scene:
+             prior_config: NormalPriorConfig = NormalPriorConfig(), ground_truth: bool = True) -> Scene:
     """Load a DTU/IDR-layout folder as a Scene (cameras in world mm, ``scale_mat`` kept).
 
     views: indices into the sorted images (e.g. [22, 25, 28]); None = all, in order.
     downscale: integer factor for images, masks, GT and priors (cameras scaled to match).
     normals: None, a prior folder (absolute or relative to ``path``) or a priors.NormalSource.
     cameras_file: "cameras.npz" / "cameras_sphere.npz" when a folder holds both.
+    ground_truth: False skips depth/ and normal_gt/ (e.g. held-out views, which need photos only).
     """
     path = Path(path)
     cam_path = _cameras_file(path, cameras_file)
@@ -132,7 +133,7 @@ def load_dtu(path, views=None, downscale=1, normals=None, cameras_file: str | No
     scale_mat = _uniform_scale(cams[first], str(cam_path))
     source = resolve_normals(normals, path)
     mask_dir = path / "mask"
-    has = {d: (path / d).is_dir() for d in ("depth", "normal_gt")}
+    has = {d: ground_truth and (path / d).is_dir() for d in ("depth", "normal_gt")}
     centre, radius = scale_mat[:3, 3], scale_mat[0, 0]
     scene_views, view_facts, max_skew = [], [], 0.0
     for v in selected:

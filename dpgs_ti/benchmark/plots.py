@@ -47,11 +47,12 @@ def chamfer_bars(results, scene: str, path: Path):
     return path
 
 
-def error_map(run_folder: Path, path: Path) -> dict:
+def error_map(run_folder: Path, path: Path, title: str | None = None) -> dict:
     """Re-evaluate a finished run's mesh.ply exactly as run_scene did (its views, training
     resolution, culling protocol and evaluation settings) and draw a top-down map: evaluated mesh
     samples coloured by their distance to the ground truth, ground-truth points by their distance to
-    the samples. Returns the recomputed {"accuracy", "completeness", "overall"} (mm)."""
+    the samples. title: the figure's first words (default: the run folder's last three parts).
+    Returns the recomputed {"accuracy", "completeness", "overall"} (mm)."""
     import trimesh
 
     from dpgs_ti.evaluation.dtu import load_ground_truth
@@ -86,7 +87,9 @@ def error_map(run_folder: Path, path: Path) -> dict:
         ax.set_ylabel("y (mm)")
         ax.set_title(title)
     fig.colorbar(shown, ax=axes, label=f"distance (mm, clipped at {eval_cfg.visualize_threshold:g})")
-    fig.suptitle(f"{run_folder.parent.parent.name} / {run_folder.parent.name} / {run_folder.name}: accuracy "
+    if title is None:
+        title = f"{run_folder.parent.parent.name} / {run_folder.parent.name} / {run_folder.name}"
+    fig.suptitle(f"{title}: accuracy "
                  f"{result['accuracy']:.3f}, completeness {result['completeness']:.3f}, overall "
                  f"{result['overall']:.3f} mm ({ev['protocol']} culling)")
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -83,21 +83,26 @@ def normal_folder(level: str) -> str:
 
 
 def write_view_maps(folder: Path, stems: list[str], views: RenderedViews, cameras: list[Camera],
-                    rng: np.random.Generator, depth_scale: float = 1.0) -> dict:
-    """Write depth/, normal_gt/ and every prior level for each view; depth is divided by depth_scale.
+                    rng: np.random.Generator, depth_scale: float = 1.0, only=None) -> dict:
+    """Write depth/, normal_gt/ and every prior level for each view (only: those view indices;
+    the priors of the others are still drawn, so that a written map and everything later drawn
+    from ``rng`` are those of the full scene); depth is divided by depth_scale.
 
     Returns {level: folder name}.
     """
     folders = {level: normal_folder(level) for level in NORMAL_DEGRADE_LEVELS}
     for sub in ["depth", "normal_gt", *folders.values()]:
         (folder / sub).mkdir(parents=True, exist_ok=True)
-    for stem, r, camera in zip(stems, views.renders, cameras):
-        np.save(folder / "depth" / f"{stem}.npy", (r.depth / depth_scale).astype(np.float32))
-        np.save(folder / "normal_gt" / f"{stem}.npy", r.normal.astype(np.float32))
+    keep = set(range(len(stems)) if only is None else only)
+    for k, (stem, r, camera) in enumerate(zip(stems, views.renders, cameras)):
+        if k in keep:
+            np.save(folder / "depth" / f"{stem}.npy", (r.depth / depth_scale).astype(np.float32))
+            np.save(folder / "normal_gt" / f"{stem}.npy", r.normal.astype(np.float32))
         rays = camera.pixel_rays()
         for level, sub in folders.items():
             prior = degrade_normals(r.normal, r.depth, rays, NORMAL_DEGRADE_LEVELS[level], rng)
-            np.save(folder / sub / f"{stem}.npy", prior)
+            if k in keep:
+                np.save(folder / sub / f"{stem}.npy", prior)
     return folders
 
 

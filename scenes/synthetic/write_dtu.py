@@ -7,7 +7,8 @@ Layout of one scene folder (world units: millimetres):
     cameras.npz                         world_mat_i = K [R | t] (4x4, world mm -> pixels),
                                         scale_mat_i (unit sphere -> world mm), their inverses,
                                         camera_mat_i (K as 4x4)
-    depth/000000.npy                    float32 (H, W) z-depth in mm, 0 where empty
+    depth/000000.npy                    float32 (H, W) z-depth in mm, 0 where empty (depth/ and the
+                                        normal folders: every view, or scene.json's map_views)
     normal_gt/000000.npy                float32 (H, W, 3) camera frame, facing the camera
     normal/000000.npy                   the prior at the default level; normal_<level>/ the others
     Points/stl/stl{scan:03}_total.ply   GT surface points seen by some view, 0.2 mm lattice
@@ -75,8 +76,14 @@ def noisy_init_points(points: np.ndarray, owners: np.ndarray, geometry: SceneGeo
 def write_dtu_scene(name: str, out_dir, width: int = 800, height: int = 600, seed: int = 0,
                     rig: SyntheticRigConfig = SyntheticRigConfig(),
                     render: SyntheticRenderConfig = SyntheticRenderConfig(),
-                    truth: SyntheticGroundTruthConfig = SyntheticGroundTruthConfig()) -> Path:
-    """Render the named DTU-kind scene into out_dir/name and return that folder (see module doc)."""
+                    truth: SyntheticGroundTruthConfig = SyntheticGroundTruthConfig(),
+                    map_views=None, progress=None) -> Path:
+    """Render the named DTU-kind scene into out_dir/name and return that folder (see module doc).
+
+    map_views: the views whose depth/, normal_gt/ and normal prior maps are written (None: all 49;
+    images, masks, cameras and the evaluation ground truth are always complete). progress: called
+    with a line per stage (None: silent)."""
+    say = progress or (lambda line: None)
     timing = {}
     start = time.perf_counter()
     folder = Path(out_dir) / name
@@ -87,6 +94,7 @@ def write_dtu_scene(name: str, out_dir, width: int = 800, height: int = 600, see
     cameras = dtu_cameras(centre, width, height, rng, rig)
     timing["build"] = time.perf_counter() - start
 
+    say(f"{name}: rendering {len(cameras)} views at {width}x{height}")
     views = render_views(geometry, cameras, rng, render)
     timing["render"] = views.seconds
     t = time.perf_counter()
@@ -107,9 +115,12 @@ def write_dtu_scene(name: str, out_dir, width: int = 800, height: int = 600, see
                     f"camera_mat_{index}": camera_mat, f"camera_mat_inv_{index}": np.linalg.inv(camera_mat)})
     np.savez(folder / "cameras.npz", **npz)
     stems = [f"{i:06d}" for i in range(len(cameras))]
-    levels = write_view_maps(folder, stems, views, cameras, rng)
+    map_views = list(range(len(cameras))) if map_views is None else sorted(int(v) for v in map_views)
+    say(f"{name}: writing images, masks and the depth / normal maps of {len(map_views)} views")
+    levels = write_view_maps(folder, stems, views, cameras, rng, only=map_views)
     timing["write_views"] = time.perf_counter() - t
 
+    say(f"{name}: evaluation ground truth (surface points, ObsMask, GT mesh)")
     t = time.perf_counter()
     points, owners = sample_surface_grid(geometry.vertices, geometry.faces, truth.point_spacing_mm)
     depths = views.depth_stack()
@@ -141,6 +152,7 @@ def write_dtu_scene(name: str, out_dir, width: int = 800, height: int = 600, see
                   "normal_gt": "normal_gt/", "stl": f"Points/stl/stl{scan:03d}_total.ply",
                   "obsmask": f"ObsMask/ObsMask{scan}_10.mat", "plane": f"ObsMask/Plane{scan}.mat",
                   "mesh_gt": "mesh_gt.ply", "points_gt": "points_gt.ply"},
+        "map_views": map_views,
         "normal_priors": {"default": DEFAULT_NORMAL_LEVEL, "folders": levels,
                           "levels": {k: asdict(v) for k, v in NORMAL_DEGRADE_LEVELS.items()}},
         "points_gt": {"count": int(len(init_points)), "noise_mm": truth.init_noise_mm,
