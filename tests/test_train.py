@@ -85,6 +85,38 @@ def test_run_scene_writes_outputs_that_load(finished_run):
     assert read_meta(out / "checkpoint.npz")["iteration"] == ITERATIONS
 
 
+def test_held_out_views_and_the_report(finished_run):
+    """7 views of the DTU test split, never trained on, worse than the training views; one
+    report.html with every figure embedded and no network asset."""
+    out, metrics = finished_run
+    held = metrics["heldout"]
+    assert held["views"] == [1, 11, 23, 29, 33, 42, 47] and len(held["per_view"]) == 7
+    assert 5.0 < held["psnr"] < min(metrics["psnr_inputs"]) and 0.0 < held["ssim"] < 1.0
+    assert held["psnr"] == pytest.approx(np.mean([v["psnr"] for v in held["per_view"]]), rel=1e-12)
+    page = (out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == 1 + 1 + 3  # loss curve, error map, 3 previews
+    assert "http" not in page and "<script" not in page
+    assert f"{held['psnr']:.2f} dB / {held['ssim']:.3f}" in page
+    assert f"{metrics['evaluation']['overall']:.3f} mm" in page
+    assert (out / "error_map.png").stat().st_size > 0
+
+
+def test_a_scene_with_fewer_maps_has_the_same_maps(tiny_scene, tmp_path):
+    """map_views writes depth and normal maps of those views only, identical to the full scene's."""
+    from scenes.synthetic import make_scene
+
+    full = tiny_scene[0]
+    lean = make_scene("textured_object", tmp_path, width=WIDTH, height=HEIGHT, seed=0, map_views=[22, 25, 28])
+    for sub in ("depth", "normal_gt", "normal", "normal_medium", "normal_coarse"):
+        names = sorted(f.name for f in (lean / sub).iterdir())
+        assert names == ["000022.npy", "000025.npy", "000028.npy"], sub
+        for name in names:
+            np.testing.assert_array_equal(np.load(lean / sub / name), np.load(full / sub / name))
+    assert len(list((lean / "image").iterdir())) == 49
+    np.testing.assert_array_equal(trimesh.load(lean / "points_gt.ply").vertices,
+                                  trimesh.load(full / "points_gt.ply").vertices)
+
+
 @pytest.fixture(scope="module")
 def trainer(tiny_scene):
     from dpgs_ti.train import Trainer

@@ -4,8 +4,8 @@
     python tools/run_scene.py SCENE_DIR --views 22,25,28 --preset paper --out out/scan24
     python tools/run_scene.py COLMAP_DIR --n-views 10 --init colmap
 
-Outputs (mesh.ply, gaussians.ply, metrics.json, previews/, loss_curve.png, config.json, checkpoint.npz)
-go to --out. Ctrl-C saves a checkpoint; --resume continues from it.
+Outputs (report.html, mesh.ply, gaussians.ply, metrics.json, previews/, loss_curve.png, config.json,
+checkpoint.npz) go to --out (default out/run). Ctrl-C saves a checkpoint; --resume continues from it.
 """
 
 import argparse
@@ -43,8 +43,10 @@ def main(argv=None):
     p.add_argument("scene", nargs="?", help="DTU-layout or COLMAP scene folder (default: built-in synthetic scene)")
     p.add_argument("--views", type=parse_views, help="DTU view indices (default 22,25,28)")
     p.add_argument("--n-views", type=int, help="COLMAP scenes: that many uniformly sampled views")
-    p.add_argument("--preset", default="quick", choices=sorted(PRESETS))
-    p.add_argument("--iters", type=int, help="training iterations (every schedule scales with it)")
+    p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
+                   help="settings preset, dpgs_ti/config.py PRESETS (default: %(default)s: 2000 iterations at 400x300)")
+    p.add_argument("--iters", type=int, help="training iterations, every schedule scaled with it (default: the "
+                                             "preset's)")
     p.add_argument("--set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE", dest="settings",
                    help="any TrainConfig setting by its dotted name, the value as JSON, e.g. confidence.tau=0.7 or "
                         "propagation.iterations=4 (repeatable; applied after the other flags)")
@@ -56,16 +58,18 @@ def main(argv=None):
                         "used instead of the scene's own normal/ folder, since you asked for it; not with "
                         "--normals. Its maps are cached in SCENE/dpgs_cache/normal_model/")
     p.add_argument("--normal-model-preset", default="generic", choices=list(NORMAL_MODEL_PRESETS),
-                   help="the estimator's input/output conventions (dpgs_ti/config.py NORMAL_MODEL_PRESETS)")
+                   help="the estimator's input/output conventions (dpgs_ti/config.py NORMAL_MODEL_PRESETS; "
+                        "default: %(default)s)")
     p.add_argument("--normal-model-set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE",
                    help="a NormalModelConfig setting over the preset, e.g. input_size=[480,640] or axes=+x-y-z "
                         "(repeatable)")
     p.add_argument("--init", default=None,
-                   help="colmap-dense (PatchMatch fusion; default for a given scene) | colmap (sparse SIFT; "
-                        "default for the built-in scene) | random | auto (colmap, else random, loudly) | PATH.ply")
+                   help="colmap-dense (PatchMatch fusion thinned to the training resolution; default for a given "
+                        "scene) | colmap (sparse SIFT) | random | auto (colmap, else random, loudly; default for the "
+                        "built-in scene) | PATH.ply")
     p.add_argument("--dtu-gt", help="DTU SampleSet folder (Points/stl, ObsMask) for the evaluation")
-    p.add_argument("--out", default="out/run", help="output folder")
-    p.add_argument("--seed", type=int, help="random seed")
+    p.add_argument("--out", default="out/run", help="output folder (default: %(default)s)")
+    p.add_argument("--seed", type=int, help="random seed (default: the preset's, 22 as in PGSR)")
     p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     ablation = p.add_argument_group("ablations (the paper's Table 4) and the PGSR-style baseline")
@@ -131,10 +135,14 @@ def main(argv=None):
     ev = metrics["evaluation"]
     print(f"done: {metrics['iterations']} iterations, {metrics['gaussians']} Gaussians, "
           f"{metrics['timings']['train_s']:.0f} s training, peak memory {metrics['peak_memory_mb']:.0f} MB")
+    held = metrics["heldout"]
+    print(f"PSNR: training views {sum(metrics['psnr_inputs']) / len(metrics['psnr_inputs']):.2f} dB"
+          + (f"; held-out views {held['views']} {held['psnr']:.2f} dB, SSIM {held['ssim']:.3f}" if held else
+             "; no held-out views"))
     if ev:
         print(f"DTU Chamfer ({ev['protocol']} culling): accuracy {ev['accuracy']:.3f} mm, completeness "
               f"{ev['completeness']:.3f} mm, overall {ev['overall']:.3f} mm")
-    print(f"outputs in {opts.out_dir}: mesh.ply gaussians.ply metrics.json previews/ loss_curve.png")
+    print(f"outputs in {opts.out_dir}: report.html mesh.ply gaussians.ply metrics.json previews/ loss_curve.png")
     return 0
 
 
