@@ -372,6 +372,9 @@ def write_previews(trainer, scene, folder: Path):
             ax.axis("off")
         for ax, (title, img, cmap) in zip(np.ravel(axes), panels):
             shown = ax.imshow(img, cmap=cmap)
+            ax.axis("on")  # a frame without ticks: the image's extent stays visible around white pixels
+            ax.set_xticks([])
+            ax.set_yticks([])
             ax.set_title(title, fontsize=10)
             if img is depth:
                 fig.colorbar(shown, ax=ax, shrink=0.8, label="z-depth (unit sphere)")
@@ -466,6 +469,8 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     train_with_checkpoints(trainer, cfg, checkpoint, opts.progress)
     timings["train_s"] = time.perf_counter() - t
     done = trainer.iteration - start_iteration
+    # the first iteration compiles the kernels: the speed a user waits for is the rest's
+    first_iteration_s = trainer.history.records[-done].seconds if done else None
 
     t = time.perf_counter()
     mesh = extract_mesh(trainer.render_view, trainer.cameras, scene, cfg)
@@ -500,6 +505,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     metrics = {
         "scene": str(folder), "views": [v.index for v in scene.views], "arch": settings.arch, "dtype": settings.dtype,
         "iterations": trainer.iteration, "iterations_per_second": done / timings["train_s"] if done else None,
+        "first_iteration_s": first_iteration_s,
         "timings": timings, "peak_memory_mb": peak_memory_mb(), "gaussians": trainer.store.count,
         "final_losses": last.losses if last else None, "init": {"method": points.method, "requested": points.requested,
                                                                  "fallback_reason": points.fallback_reason,

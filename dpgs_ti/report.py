@@ -27,6 +27,17 @@ def _number(value, digits=3, unit=""):
     return f"{value}{unit}"
 
 
+def _after_first(metrics: dict) -> float | None:
+    """Iterations per second of a run's iterations after its first one (None when unknown)."""
+    rate, first = metrics.get("iterations_per_second"), metrics.get("first_iteration_s")
+    train = (metrics.get("timings") or {}).get("train_s")
+    if not (rate and first and train):
+        return None
+    done = rate * train
+    rest = train - first
+    return (done - 1) / rest if done > 1 and rest > 0 else None
+
+
 def metrics_rows(metrics: dict) -> list[tuple[str, str]]:
     """(label, value) rows of the table, in reading order."""
     init = metrics.get("init") or {}
@@ -61,7 +72,9 @@ def metrics_rows(metrics: dict) -> list[tuple[str, str]]:
                   f"{_number(ev.get('accuracy'))} / {_number(ev.get('completeness'))} / "
                   f"{_number(ev.get('overall'))} mm")]
     rows += [("mesh", f"{mesh.get('vertices')} vertices, {mesh.get('faces')} faces"),
-             ("training speed", _number(metrics.get("iterations_per_second"), 2, " it/s")),
+             ("training speed", _number(metrics.get("iterations_per_second"), 2, " it/s")
+              + (f" ({_after_first(metrics):.2f} it/s after the first iteration, which compiled the kernels "
+                 f"in {metrics['first_iteration_s']:.0f} s)" if _after_first(metrics) else "")),
              ("seconds per stage", ", ".join(f"{k[:-2] if k.endswith('_s') else k} {v:.0f}"
                                              for k, v in timings.items())),
              ("peak memory", _number(metrics.get("peak_memory_mb"), 0, " MB"))]
