@@ -261,8 +261,7 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
     latest_psnr = {}  # view -> PSNR of its latest iteration: the bar shows their mean, not one view's
     active = {name for name, on in trainer.active_terms(trainer.iteration + 1).items() if on}
     if trainer.iteration < cfg.iterations:
-        _log(f"iteration {trainer.iteration + 1}: compiling the Taichi kernels (about 2 min on a cold cache, "
-             f"seconds once cached); the progress bar starts after it")
+        _log(f"iteration {trainer.iteration + 1} (compiles the training kernels); the progress bar starts after it")
     try:
         while trainer.iteration < cfg.iterations:
             now = {name for name, on in trainer.active_terms(trainer.iteration + 1).items() if on}
@@ -454,6 +453,8 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
          + (f" (fell back: {points.fallback_reason})" if points.fallback_reason else "")
          + (f" (thinned from {thinning['points_before']}: {thinning['rule']})" if thinning else ""))
 
+    _log("compiling the Taichi kernels: the first render and the first iteration take about 2 min on a cold "
+         "cache (~/.cache/taichi), seconds once cached")
     trainer = Trainer(scene, points.xyz, np.clip(points.rgb, 0, 1), cfg)
     if opts.resume:
         from dpgs_ti.io.checkpoint import load_checkpoint
