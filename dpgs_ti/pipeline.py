@@ -418,6 +418,7 @@ def plot_loss_curve(history, path: Path):
 # -- everything -----------------------------------------------------------------------------------
 def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     from dpgs_ti import arch
+    from dpgs_ti.evaluation.views import heldout_metrics
     from dpgs_ti.io.ply import write_gaussians_ply
     from dpgs_ti.io.ply import to_world
     from dpgs_ti.train import Trainer
@@ -486,8 +487,6 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         timings["eval_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    from dpgs_ti.evaluation.views import heldout_metrics
-
     heldout_views = load_heldout_views(folder, scene, scene.meta["training_downscale"])
     heldout = heldout_metrics(lambda cam: trainer.render_view(0, camera=cam)["color"], heldout_views) \
         if heldout_views else None
