@@ -279,8 +279,9 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
                 bar.update(1)
             latest_psnr[record.view] = losses["psnr"]
             terms = " ".join(f"{name} {value:.3g}" for name, value in losses.items() if name not in ("total", "psnr"))
-            bar.set_postfix_str(f"loss {losses['total']:.4f} = {terms} | psnr {np.mean(list(latest_psnr.values())):.2f} "
-                                f"(mean of {len(latest_psnr)} views) G {record.gaussians}", refresh=False)
+            psnr = np.mean(list(latest_psnr.values()))
+            bar.set_postfix_str(f"loss {losses['total']:.4f} = {terms} | psnr {psnr:.2f} (mean of {len(latest_psnr)} "
+                                f"views) G {record.gaussians}", refresh=False)
             if cfg.checkpoint_interval > 0 and trainer.iteration % cfg.checkpoint_interval == 0:
                 _save(trainer, checkpoint)
             if interrupted:
