@@ -40,7 +40,8 @@ def main(argv=None) -> int:
         parser.error(f"unknown scene {args.name!r}; known: {', '.join(SCENES)}")
     arch.init(arch=args.arch)
     start = time.perf_counter()
-    folder = make_scene(args.name, args.out, width=args.width, height=args.height, seed=args.seed)
+    folder = make_scene(args.name, args.out, width=args.width, height=args.height, seed=args.seed,
+                        progress=lambda line: print(line, file=sys.stderr, flush=True))
     timing = json.loads((folder / "scene.json").read_text())["timing_s"]
     steps = ", ".join(f"{k} {v:.1f} s" for k, v in timing.items())
     print(f"wrote {folder} in {time.perf_counter() - start:.1f} s ({steps})")

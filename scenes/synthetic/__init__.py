@@ -19,8 +19,8 @@ def make_scene(name: str, out_dir, width: int = 800, height: int = 600, seed: in
 
     width, height: image size in pixels (the intrinsics are DTU's scaled to it); seed fixes the
     cameras' jitter, exposures, noise, priors and random shapes. map_views (DTU-layout scenes): the
-    views whose depth and normal maps are written (None: all); progress: called with a line per
-    stage. Taichi starts with the defaults (``dpgs_ti.arch``) if nothing started it yet.
+    views whose depth and normal maps are written (None: all); progress (DTU-layout scenes): called
+    with a line per stage. Taichi starts with the defaults (``dpgs_ti.arch``) if nothing started it yet.
     """
     if name not in _SPECS:
         raise ValueError(f"unknown synthetic scene {name!r} (known: {', '.join(_SPECS)})")
