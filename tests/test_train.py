@@ -6,6 +6,7 @@ Few Trainers are built on purpose: each new set of fields compiles every kernel 
 
 import dataclasses
 import json
+import re
 import shutil
 
 import numpy as np
@@ -95,7 +96,7 @@ def test_held_out_views_and_the_report(finished_run):
     assert held["psnr"] == pytest.approx(np.mean([v["psnr"] for v in held["per_view"]]), rel=1e-12)
     page = (out / "report.html").read_text()
     assert page.count("data:image/png;base64,") == 1 + 1 + 3  # loss curve, error map, 3 previews
-    assert "http" not in page and "<script" not in page
+    assert not re.search(r'(src|href)="(?!data:)', page) and "<script" not in page  # nothing to fetch
     assert f"{held['psnr']:.2f} dB / {held['ssim']:.3f}" in page
     assert f"{metrics['evaluation']['overall']:.3f} mm" in page
     assert (out / "error_map.png").stat().st_size > 0

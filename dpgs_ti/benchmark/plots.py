@@ -72,10 +72,12 @@ def error_map(run_folder: Path, path: Path, title: str | None = None) -> dict:
     result = evaluate_mesh(mesh, scene, (folder, ev["scan"]), cfg, gt=gt, details=True)
     panels = [("accuracy: mesh samples -> GT", result["_points"][result["_in_obs_index"]], result["_dist_d2s"]),
               ("completeness: GT -> mesh samples", gt.points[result["_above"]], result["_dist_s2d"])]
+    if title is None:
+        title = f"{run_folder.parent.parent.name} / {run_folder.parent.name} / {run_folder.name}"
     plt = _pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 5), sharex=True, sharey=True)
     rng = np.random.default_rng(0)
-    for ax, (title, points, dist) in zip(axes, panels):
+    for ax, (panel, points, dist) in zip(axes, panels):
         if len(points) > MAX_MAP_POINTS:
             pick = rng.choice(len(points), MAX_MAP_POINTS, replace=False)
             points, dist = points[pick], dist[pick]
@@ -85,10 +87,8 @@ def error_map(run_folder: Path, path: Path, title: str | None = None) -> dict:
         ax.set_aspect("equal")
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
-        ax.set_title(title)
+        ax.set_title(panel)
     fig.colorbar(shown, ax=axes, label=f"distance (mm, clipped at {eval_cfg.visualize_threshold:g})")
-    if title is None:
-        title = f"{run_folder.parent.parent.name} / {run_folder.parent.name} / {run_folder.name}"
     fig.suptitle(f"{title}: accuracy "
                  f"{result['accuracy']:.3f}, completeness {result['completeness']:.3f}, overall "
                  f"{result['overall']:.3f} mm ({ev['protocol']} culling)")
