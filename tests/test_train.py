@@ -8,6 +8,7 @@ import dataclasses
 import json
 import re
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,12 +88,18 @@ def test_run_scene_writes_outputs_that_load(finished_run):
 
 
 def test_held_out_views_and_the_report(finished_run):
-    """7 views of the DTU test split, never trained on, worse than the training views; one
+    """7 views of the DTU test split, never trained on, each rendered well above the PSNR of its
+    photo's mean colour (measured 6-9 dB above it: a wrong camera or image would not be); one
     report.html with every figure embedded and no network asset."""
+    from scenes.imageio import read_image
+
     out, metrics = finished_run
     held = metrics["heldout"]
-    assert held["views"] == [1, 11, 23, 29, 33, 42, 47] and len(held["per_view"]) == 7
-    assert 5.0 < held["psnr"] < min(metrics["psnr_inputs"]) and 0.0 < held["ssim"] < 1.0
+    assert held["views"] == [1, 11, 23, 29, 33, 42, 47] and [v["view"] for v in held["per_view"]] == held["views"]
+    for v in held["per_view"]:
+        photo = read_image(Path(metrics["scene"]) / "image" / f"{v['view']:06d}.png")
+        flat = -10 * np.log10(np.mean((photo - photo.reshape(-1, 3).mean(axis=0)) ** 2))
+        assert v["psnr"] > flat + 4.0 and 0.2 < v["ssim"] < 1.0, (v, flat)
     assert held["psnr"] == pytest.approx(np.mean([v["psnr"] for v in held["per_view"]]), rel=1e-12)
     page = (out / "report.html").read_text()
     assert page.count("data:image/png;base64,") == 1 + 1 + 3  # loss curve, error map, 3 previews
