@@ -309,6 +309,12 @@ class PointInitConfig:
     opacity: float = 0.1  # inverse_sigmoid(0.1) [method §2.8]
     neighbours: int = 3  # scale = sqrt(mean squared distance to the 3 nearest points) [method §2.8]
     min_squared_distance: float = 1e-7  # 3DGS clamp_min(distCUDA2, 1e-7) for duplicate points
+    # The dense (PatchMatch) cloud is averaged on a voxel grid whose edge is this many training pixels
+    # at the cloud's median depth (scenes.init_points.thin_to_training_pixels; 0 = keep every point).
+    # A fusion holds ~1 point per consistent pixel per view (125K at 400x300, 3 views, 1.4-1.7 s/it);
+    # one point per 2x2 pixels of surface, however many views saw it, is about the density of the
+    # demo's sparse SIFT cloud (15-17K) and leaves the rest to densification [issue 15].
+    dense_voxel_px: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -585,6 +591,18 @@ class CullConfig:
     sparserecon_min_faces: int = 500  # components of <= 500 faces are removed (min_len=500, then > 500) [eval §1.3]
     sparserecon_largest_first_scans: tuple = (24, 34, 38, 40, 82, 106, 110, 114, 118)  # [eval §1.3]
     default_protocol: str = "fatesgs"  # used wherever a number is produced without a choice (issue 6)
+
+
+@dataclass(frozen=True)
+class HeldoutConfig:
+    """PSNR and SSIM on views not trained on (novel views, what sparse-view papers compare) [issue 15]."""
+
+    # the test views of the DTU sparse-view split (pixelNeRF / RegNeRF: train 25 22 28 40 44 48 0 8 13,
+    # 15 views excluded for their background, these 25 tested)
+    dtu_test_views: tuple = (1, 2, 9, 10, 11, 12, 14, 15, 23, 24, 26, 27, 29, 30, 31, 32, 33, 34, 35, 41, 42, 43,
+                             45, 46, 47)
+    count: int = 7  # views evaluated, evenly spaced through the candidates: cheap, at the training resolution
+    ssim_sigma: float = 1.5  # 11x11 Gaussian window, sigma 1.5, as the training SSIM (3DGS)
 
 
 @dataclass(frozen=True)
