@@ -9,6 +9,7 @@ Sources are abbreviated: [paper] = ../shared/paper/DP-GS.tex; [method §x] / [re
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 
 
@@ -48,20 +49,60 @@ def as_dict(cfg) -> dict:
     return asdict(cfg)
 
 
-def override(cfg, changes: dict):
+def override(cfg, changes: dict, where: str = ""):
     """Apply a nested mapping of overrides to a (nested, frozen) config dataclass.
 
-    Unknown keys raise ValueError naming the key, so that a typo in a preset cannot pass silently.
+    Unknown keys raise ValueError naming the key, so that a typo in a preset cannot pass silently;
+    each value is checked against its setting's declared type (``typed_value``), so that a bad
+    ``--set`` value fails before any work. ``where`` is the dotted prefix used in the messages.
     """
-    names = {f.name for f in fields(cfg)}
+    known = {f.name: f for f in fields(cfg)}
     updates = {}
     for key, value in changes.items():
-        if key not in names:
-            raise ValueError(f"{type(cfg).__name__} has no setting {key!r} (known: {', '.join(sorted(names))})")
+        if key not in known:
+            raise ValueError(f"{type(cfg).__name__} has no setting {key!r} (known: {', '.join(sorted(known))})")
         current = getattr(cfg, key)
-        updates[key] = override(current, value) if is_dataclass(current) and isinstance(value, dict) else value
+        if is_dataclass(current):
+            if not isinstance(value, dict):
+                raise ValueError(f"setting {where}{key} is a group of settings, not a value (got {value!r})")
+            updates[key] = override(current, value, f"{where}{key}.")
+        else:
+            updates[key] = typed_value(f"{where}{key}", known[key].type, value)
     return replace(cfg, **updates)
 
+
+_SCALAR_TYPES = {"bool": bool, "int": int, "float": float, "str": str, "tuple": tuple}
+
+
+def _as_tuple(value):
+    return tuple(_as_tuple(v) if isinstance(v, (list, tuple)) else v for v in value)
+
+
+def typed_value(name: str, annotation: str, value):
+    """``value`` for the setting ``name`` declared as ``annotation`` ("float", "tuple | None", ...):
+    an int is accepted for a float (as float), a list for a tuple (as a tuple, nested lists too);
+    booleans only from true/false, integers only from integers. Anything else raises ValueError
+    naming the setting, the value and the type wanted."""
+    options = [part.strip() for part in str(annotation).split("|")]
+    if value is None and "None" in options:
+        return None
+    wanted = [_SCALAR_TYPES[o] for o in options if o in _SCALAR_TYPES]
+    if not wanted:  # a type this check does not know: left to the code that uses it
+        return value
+    kind = wanted[0]
+    if kind is bool and isinstance(value, bool):
+        return value
+    if kind is int and isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        return int(value)
+    if kind is float and isinstance(value, numbers.Real) and not isinstance(value, bool):
+        return float(value)
+    if kind is str and isinstance(value, str):
+        return value
+    if kind is tuple and isinstance(value, (list, tuple)):
+        return _as_tuple(value)
+    hint = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
+            tuple: "a list such as [1, 2]"}[kind]
+    raise ValueError(f"setting {name} = {value!r}: expected {hint} ({annotation})")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -363,7 +404,7 @@ def scale_iterations(cfg, new_iterations: int, old_iterations: int | None = None
 def _apply(cfg, changes: dict):
     changes = dict(changes)
     if "iterations" in changes:
-        cfg = scale_iterations(cfg, int(changes.pop("iterations")))
+        cfg = scale_iterations(cfg, typed_value("iterations", "int", changes.pop("iterations")))
     return override(cfg, changes)
 
 

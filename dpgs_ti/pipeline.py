@@ -24,7 +24,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dpgs_ti import preflight
 from dpgs_ti.config import TrainConfig, as_dict
+from dpgs_ti.provenance import finite_or_none, provenance, run_settings, settings_changes, write_json_atomically
 
 DEFAULT_SCENE = "textured_object"
 DEFAULT_VIEWS = (22, 25, 28)  # DTU's small-overlap triple [method §1.1]
@@ -50,10 +52,17 @@ class RunOptions:
     dtu_gt: str | None = None  # SampleSet-layout ground truth; default: the scene folder if it has it
     resume: bool = False
     progress: bool = True
+    overwrite: bool = False  # replace another run's outputs in out_dir (else such a folder is refused)
+    resume_with_changes: bool = False  # resume although the settings differ from the checkpoint's
 
 
 class Interrupted(Exception):
-    """Raised after Ctrl-C once the checkpoint is safely written."""
+    """Raised after Ctrl-C (SIGINT) or SIGTERM once the checkpoint is safely written; ``signum``
+    is the signal (tools/run_scene.py exits with 128 + signum: 130, 143)."""
+
+    def __init__(self, message: str, signum: int = signal.SIGINT):
+        super().__init__(message)
+        self.signum = int(signum)
 
 
 def peak_memory_mb() -> float:
@@ -62,6 +71,28 @@ def peak_memory_mb() -> float:
 
 def _log(msg: str):
     print(msg, file=sys.stderr, flush=True)
+
+
+def with_defaults(opts: RunOptions) -> RunOptions:
+    """``opts`` with the defaults that depend on other options filled in (the initialisation)."""
+    if opts.init is None:
+        return dataclasses.replace(opts, init="auto" if opts.scene is None else "colmap-dense")
+    return opts
+
+
+def check_resume(opts: RunOptions, checkpoint: Path, settings: dict) -> list | None:
+    """Before any work: the checkpoint exists and was trained with ``settings``; else ValueError
+    naming the settings that differ (unless opts.resume_with_changes: then those are returned)."""
+    from dpgs_ti.io.checkpoint import read_meta
+
+    if not checkpoint.exists():
+        raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint}")
+    saved = read_meta(checkpoint)["extra"].get("settings")
+    changes = ["(the checkpoint records no settings)"] if saved is None else settings_changes(saved, settings)
+    if changes and not opts.resume_with_changes:
+        raise ValueError(f"--resume: {checkpoint} was trained with other settings: {'; '.join(changes)}. Resume "
+                         f"with the same settings, or give --resume-with-changes")
+    return changes or None
 
 
 # -- stage 1: the scene ---------------------------------------------------------------------------
@@ -158,6 +189,11 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
     scene, probe, downscale = load_training_views(folder, views, opts.n_views, cfg, normals)
     if len(scene.views) < 2:
         raise ValueError(f"scene {folder}: {len(scene.views)} view(s) selected; DP-GS needs at least 2")
+    preflight.check_scene(scene)
+    if opts.init not in (None, "colmap-dense") and str(opts.init).lower().endswith(".ply"):
+        from scenes.init_points import ply_points
+
+        preflight.check_initial_points(scene, ply_points(opts.init).xyz, opts.init)
     model_run = None
     if prior == "model":
         model_run = run_normal_model(opts, scene, probe, folder, out_dir)
@@ -207,22 +243,28 @@ def median_depth_error(trainer, scene) -> float | None:
 
 
 # -- stage 2: training with checkpoints -----------------------------------------------------------
-def _save(trainer, path: Path):
+def _save(trainer, path: Path, settings: dict | None):
     from dpgs_ti.io.checkpoint import save_checkpoint
 
-    save_checkpoint(path, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, trainer.state_extra())
+    extra = {**trainer.state_extra(), "settings": settings}
+    save_checkpoint(path, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, extra)
 
 
-def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress: bool):
-    """Run the remaining iterations; checkpoint on schedule, at the end, and on Ctrl-C."""
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C, and a scheduler's or timeout's stop
+
+
+def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress: bool, settings: dict | None = None):
+    """Run the remaining iterations; checkpoint on schedule, at the end, and on Ctrl-C or SIGTERM
+    (then raise Interrupted). ``settings`` (provenance.run_settings) go into the checkpoint, so that
+    a resume can tell whether it continues the same run."""
     from tqdm import tqdm
 
     interrupted = []
 
-    def on_sigint(signum, frame):
+    def on_stop(signum, frame):
         interrupted.append(signum)
 
-    previous = signal.signal(signal.SIGINT, on_sigint)
+    previous = {signum: signal.signal(signum, on_stop) for signum in STOP_SIGNALS}
     bar = tqdm(total=cfg.iterations, initial=trainer.iteration, disable=not progress, unit="it",
                dynamic_ncols=True, file=sys.stderr)
     try:
@@ -235,15 +277,17 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
             bar.set_postfix_str(f"loss {losses['total']:.4f} {terms} psnr {losses['psnr']:.2f} G {record.gaussians}",
                                 refresh=False)
             if cfg.checkpoint_interval > 0 and trainer.iteration % cfg.checkpoint_interval == 0:
-                _save(trainer, checkpoint)
+                _save(trainer, checkpoint, settings)
             if interrupted:
-                _save(trainer, checkpoint)
-                raise Interrupted(f"interrupted at iteration {trainer.iteration}; checkpoint saved to {checkpoint} "
-                                  f"(continue with --resume)")
-        _save(trainer, checkpoint)
+                _save(trainer, checkpoint, settings)
+                name = signal.Signals(interrupted[0]).name
+                raise Interrupted(f"interrupted ({name}) at iteration {trainer.iteration}; checkpoint saved to "
+                                  f"{checkpoint} (continue with --resume)", interrupted[0])
+        _save(trainer, checkpoint, settings)
     finally:
         bar.close()
-        signal.signal(signal.SIGINT, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 # -- stage 3: mesh --------------------------------------------------------------------------------
@@ -363,12 +407,12 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     from scenes.init_points import initial_points
 
     out_dir = Path(opts.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     checkpoint = out_dir / "checkpoint.npz"
-    if opts.resume and not checkpoint.exists():
-        raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint}")
-    if opts.init is None:
-        opts = dataclasses.replace(opts, init="auto" if opts.scene is None else "colmap-dense")
+    opts = with_defaults(opts)
+    settings = run_settings(opts, cfg)
+    preflight.check_options(opts.views, opts.resume, opts.overwrite, opts.resume_with_changes)
+    preflight.check_output_folder(out_dir, opts.resume, opts.overwrite)
+    resumed_changes = check_resume(opts, checkpoint, settings) if opts.resume else None
     timings = {}
     t = time.perf_counter()
     scene, folder = prepare_scene(opts, cfg, out_dir)
@@ -386,6 +430,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     else:
         points = initial_points(scene, opts.init, work_dir=out_dir / "init")
     timings["init_s"] = time.perf_counter() - t
+    preflight.check_initial_points(scene, points.xyz, points.requested)
     _log(f"initial points: {len(points)} from {points.method}"
          + (f" (fell back: {points.fallback_reason})" if points.fallback_reason else ""))
 
@@ -401,7 +446,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     depth_error_initial = median_depth_error(trainer, scene)
     t = time.perf_counter()
     start_iteration = trainer.iteration
-    train_with_checkpoints(trainer, cfg, checkpoint, opts.progress)
+    train_with_checkpoints(trainer, cfg, checkpoint, opts.progress, settings)
     timings["train_s"] = time.perf_counter() - t
     done = trainer.iteration - start_iteration
 
@@ -436,7 +481,9 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         "normal_prior": scene.meta["prior_used"], "normal_model": scene.meta["normal_model"],
         "mesh": {"vertices": len(mesh.vertices), "faces": len(mesh.faces)},
         "evaluation": evaluation, "densify_events": trainer.history.densify_events,
-        "config": as_dict(cfg),
+        "config": as_dict(cfg), "settings": settings, "resumed_with_changes": resumed_changes,
+        "provenance": provenance(settings),
     }
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
+    metrics = finite_or_none(json.loads(json.dumps(metrics, default=str)))
+    write_json_atomically(out_dir / "metrics.json", metrics)  # last: its presence means the run is complete
     return metrics

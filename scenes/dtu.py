@@ -142,6 +142,8 @@ def load_dtu(path, views=None, downscale=1, normals=None, cameras_file: str | No
         if key not in cams or not np.allclose(cams[key], scale_mat, rtol=1e-9, atol=1e-9 * radius):
             raise ValueError(f"{cam_path}: {key} is missing or differs from {first}")
         h, w = imageio.read_raw(image_path).shape[:2]
+        if not np.all(np.isfinite(cams[f"world_mat_{v}"])):  # before OpenCV's decomposition trips on it
+            raise ValueError(f"{cam_path} world_mat_{v}: contains NaN or inf")
         camera, skew = camera_from_world_mat(cams[f"world_mat_{v}"], scale_mat, w, h, stem, config.max_dropped_skew)
         max_skew = max(max_skew, skew)
         stems = list(dict.fromkeys([stem, f"{v:03d}"]))  # the image's own name, then DTU's 3-digit one

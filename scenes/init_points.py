@@ -197,10 +197,12 @@ def random_hull_points(scene: Scene, config: RandomInitConfig = RandomInitConfig
 
 def ply_points(path) -> InitialPoints:
     """Points (and colours, if stored) of a PLY file in the scene's world frame."""
+    from dpgs_ti.io.ply import load_ply
+
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"missing point cloud file {path}")
-    loaded = trimesh.load(path, process=False)
+    loaded = load_ply(path)
     if not hasattr(loaded, "vertices") or len(loaded.vertices) == 0:
         raise ValueError(f"{path}: no points")
     xyz = np.asarray(loaded.vertices, dtype=np.float64)

@@ -98,8 +98,8 @@ def main(argv=None):
         p.error(str(err))
 
     if args.dry_run:
-        rows = [{"run": r.key, "state": run_state(r.folder), "command": shlex.join(r.command),
-                 "resume": run_state(r.folder) == "pending" and (r.folder / "checkpoint.npz").exists()}
+        rows = [{"run": r.key, "state": run_state(r.folder, r.command), "command": shlex.join(r.command),
+                 "resume": run_state(r.folder, r.command) == "pending" and (r.folder / "checkpoint.npz").exists()}
                 for r in plan.runs]
         aliases = [{"method": m.name, "same_as": m.same_as} for m in plan.methods if m.same_as]
         if args.json:
@@ -115,7 +115,7 @@ def main(argv=None):
 
     start = time.perf_counter()
     if args.report_only:
-        outcomes = {r.key: read_outcome(r.folder) for r in plan.runs}
+        outcomes = {r.key: read_outcome(r.folder, r.command) for r in plan.runs}
     else:
         try:
             engine = make_engine(args.engine, args.workers, args.scheduler, gpu=arch in ("cuda", "vulkan"))

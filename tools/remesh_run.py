@@ -43,9 +43,10 @@ def main(argv=None):
             print(f"{run}: error: {err}", file=sys.stderr)
             failed += 1
             continue
-        before = metrics["remeshed"]["previous"]["evaluation"]
-        after = metrics["evaluation"]
-        figures = "" if after is None else (f": overall {before['overall']:.3f} -> {after['overall']:.3f} mm "
+        before = metrics["remeshed"]["previous"]["evaluation"]  # None: the run had no evaluation
+        after = metrics["evaluation"]  # None: no ground truth for this scene
+        was = "" if before is None else f"{before['overall']:.3f} -> "
+        figures = "" if after is None else (f": overall {was}{after['overall']:.3f} mm "
                                             f"(accuracy {after['accuracy']:.3f}, completeness {after['completeness']:.3f})")
         print(f"{run}: {metrics['mesh']['faces']} faces{figures} [{time.perf_counter() - start:.1f} s]")
     return 1 if failed else 0

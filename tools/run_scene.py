@@ -5,12 +5,14 @@
     python tools/run_scene.py COLMAP_DIR --n-views 10 --init colmap
 
 Outputs (mesh.ply, gaussians.ply, metrics.json, previews/, loss_curve.png, config.json, checkpoint.npz)
-go to --out. Ctrl-C saves a checkpoint; --resume continues from it.
+go to --out. Ctrl-C or SIGTERM saves a checkpoint (exit 130 / 143); --resume continues from it.
+A folder holding another run's outputs is refused unless --resume or --overwrite.
 """
 
 import argparse
 import json
 import os
+import signal
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -37,7 +39,9 @@ def parse_setting(text):
         return key, value
 
 
-def main(argv=None):
+def parse_run(argv=None):
+    """(arguments, RunOptions, TrainConfig) of a run_scene command line (argv without the program).
+    Bad flags and settings end it with a usage error (SystemExit 2), before any work."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scene", nargs="?", help="DTU-layout or COLMAP scene folder (default: built-in synthetic scene)")
     p.add_argument("--views", type=parse_views, help="DTU view indices (default 22,25,28)")
@@ -65,7 +69,11 @@ def main(argv=None):
     p.add_argument("--dtu-gt", help="DTU SampleSet folder (Points/stl, ObsMask) for the evaluation")
     p.add_argument("--out", default="out/run", help="output folder")
     p.add_argument("--seed", type=int, help="random seed")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz (with the same settings)")
+    p.add_argument("--resume-with-changes", action="store_true",
+                   help="with --resume: continue although settings differ from the checkpoint's (they are listed "
+                        "in metrics.json)")
+    p.add_argument("--overwrite", action="store_true", help="replace the outputs of another run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     ablation = p.add_argument_group("ablations (the paper's Table 4) and the PGSR-style baseline")
     ablation.add_argument("--no-normal-loss", action="store_true", help="drop L_normal")
@@ -76,9 +84,8 @@ def main(argv=None):
                           help="PGSR's geometric + NCC multi-view losses (the benchmark's baseline; use with --no-dp)")
     args = p.parse_args(argv)
 
-    from dpgs_ti import arch
     from dpgs_ti.config import dotted_overrides, resolve
-    from dpgs_ti.pipeline import Interrupted, RunOptions, run_scene
+    from dpgs_ti.pipeline import RunOptions
 
     overrides = {}
     if args.iters is not None:
@@ -112,25 +119,43 @@ def main(argv=None):
             check_config(normal_model_preset(args.normal_model_preset, dict(args.normal_model_set)))
         except ValueError as err:
             p.error(str(err))
-    arch.init(arch=args.arch)
     opts = RunOptions(scene=args.scene, out_dir=args.out, views=args.views, n_views=args.n_views,
                       normals=args.normals, normal_model=args.normal_model,
                       normal_model_preset=args.normal_model_preset,
                       normal_model_overrides=dict(args.normal_model_set), init=args.init, dtu_gt=args.dtu_gt,
-                      resume=args.resume,
+                      resume=args.resume, overwrite=args.overwrite, resume_with_changes=args.resume_with_changes,
                       progress=not args.no_progress)
+    return args, opts, cfg
+
+
+def on_sigterm(signum, frame):
+    """SIGTERM outside training (which checkpoints and raises Interrupted itself): stop as Ctrl-C does."""
+    from dpgs_ti.pipeline import Interrupted
+
+    raise Interrupted("terminated (SIGTERM) outside training; this stage leaves no checkpoint", signum)
+
+
+def main(argv=None):
+    args, opts, cfg = parse_run(argv)
+    from dpgs_ti import arch
+    from dpgs_ti.pipeline import Interrupted, run_scene
+
+    arch.init(arch=args.arch)
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:
         metrics = run_scene(opts, cfg)
     except Interrupted as stop:
         print(stop, file=sys.stderr)
-        return 130
+        return 128 + stop.signum  # 130 after Ctrl-C, 143 after SIGTERM (the shell's convention)
     except (FileNotFoundError, ModuleNotFoundError, ValueError, IndexError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     ev = metrics["evaluation"]
     print(f"done: {metrics['iterations']} iterations, {metrics['gaussians']} Gaussians, "
           f"{metrics['timings']['train_s']:.0f} s training, peak memory {metrics['peak_memory_mb']:.0f} MB")
-    if ev:
+    if ev and ev.get("overall") is not None:
         print(f"DTU Chamfer ({ev['protocol']} culling): accuracy {ev['accuracy']:.3f} mm, completeness "
               f"{ev['completeness']:.3f} mm, overall {ev['overall']:.3f} mm")
     print(f"outputs in {opts.out_dir}: mesh.ply gaussians.ply metrics.json previews/ loss_curve.png")

@@ -2,14 +2,21 @@
 one run cannot take the others down; engines put those subprocesses on this machine (one after
 another, or a thread pool) or on a Dask cluster.
 
-A run folder is finished when it holds metrics.json (whoever started the run). A run that ends
-without it writes error.json (return code, the end of its log) and the suite goes on; the next
-invocation retries it. A run interrupted without an error (a checkpoint.npz but neither file) is
-continued with ``--resume``. Every run's output goes to its folder's run.log.
+A run folder is finished when it holds a metrics.json whose settings hash is the hash of the run's
+own command (whoever started the run; run_scene writes metrics.json last, atomically). A metrics.json
+of other settings (a stale result) is replaced. A run that ends without it writes error.json
+(return code, the end of its log) and the suite goes on; the next invocation retries it with
+``--overwrite``. A run interrupted without an error (Ctrl-C or SIGTERM: return code 130 or 143, a
+checkpoint.npz but neither file) is continued with ``--resume``. Every run's output goes to its
+folder's run.log.
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import importlib.util
+import io
 import json
 import os
 import shlex
@@ -25,7 +32,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 METRICS, ERROR, LOG = "metrics.json", "error.json", "run.log"
 LOG_TAIL_LINES = 20  # lines of the log kept in error.json
-INTERRUPTED = 130  # run_scene.py's return code after Ctrl-C (checkpoint saved)
+INTERRUPTED = (130, 143)  # run_scene.py's return codes after Ctrl-C and SIGTERM (checkpoint saved)
 
 
 def _argv(command) -> list:
@@ -49,16 +56,49 @@ def log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> list:
     return path.read_text(errors="replace").splitlines()[-lines:]
 
 
-def run_state(folder: Path) -> str:
-    """'finished' (metrics.json), 'failed' (error.json) or 'pending'."""
+@functools.lru_cache(maxsize=1)
+def _run_scene_cli():
+    spec = importlib.util.spec_from_file_location("run_scene_cli", REPO / "tools" / "run_scene.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def command_settings_hash(command) -> str | None:
+    """The settings hash (dpgs_ti.provenance) a tools/run_scene.py ``command`` (a plan argv) records
+    in its metrics.json; None when the command does not parse."""
+    from dpgs_ti.pipeline import with_defaults
+    from dpgs_ti.provenance import run_settings, settings_hash
+
+    argv = list(command)[2:]  # after "python tools/run_scene.py"
+    try:
+        with contextlib.redirect_stderr(io.StringIO()):
+            _, opts, cfg = _run_scene_cli().parse_run(argv)
+    except SystemExit:
+        return None
+    return settings_hash(run_settings(with_defaults(opts), cfg))
+
+
+def metrics_match(folder: Path, command) -> bool:
+    """Whether folder's metrics.json is complete and comes from ``command``'s settings."""
+    try:
+        recorded = json.loads((folder / METRICS).read_text())["provenance"]["settings_hash"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return command is None or recorded == command_settings_hash(command)
+
+
+def run_state(folder: Path, command=None) -> str:
+    """'finished' (a metrics.json of ``command``'s settings, any settings when None), 'stale' (a
+    metrics.json of other settings), 'failed' (error.json) or 'pending'."""
     if (folder / METRICS).exists():
-        return "finished"
+        return "finished" if metrics_match(folder, command) else "stale"
     return "failed" if (folder / ERROR).exists() else "pending"
 
 
-def read_outcome(folder: Path) -> dict:
+def read_outcome(folder: Path, command=None) -> dict:
     """What a run folder holds now: {"status", "metrics" | "error"}."""
-    state = run_state(folder)
+    state = run_state(folder, command)
     if state == "finished":
         return {"status": state, "metrics": json.loads((folder / METRICS).read_text())}
     if state == "failed":
@@ -81,22 +121,24 @@ def execute_run(run, threads: int | None = None) -> dict:
     "resumed", "skipped"}; never raises for a failed run."""
     folder = Path(run.folder)
     result = {"key": run.key, "host": socket.gethostname(), "seconds": 0.0, "resumed": False, "skipped": False}
-    if (folder / METRICS).exists():
-        return {**result, **read_outcome(folder), "skipped": True}
+    state = run_state(folder, run.command)
+    if state == "finished":
+        return {**result, **read_outcome(folder, run.command), "skipped": True}
     folder.mkdir(parents=True, exist_ok=True)
-    failed_before = (folder / ERROR).exists()
-    if failed_before:
+    if state == "failed":
         (folder / ERROR).unlink()
     argv = list(run.command)
-    if not failed_before and (folder / "checkpoint.npz").exists():
+    if state == "pending" and (folder / "checkpoint.npz").exists():
         argv.append("--resume")
         result["resumed"] = True
+    else:  # a new run, a retry or a stale result: the folder may hold a previous attempt's outputs
+        argv.append("--overwrite")
     start = time.perf_counter()
     returncode = _call(argv, folder / LOG, threads)
     result["seconds"] = time.perf_counter() - start
-    if (folder / METRICS).exists():
-        return {**result, **read_outcome(folder)}
-    if returncode == INTERRUPTED:  # Ctrl-C: run_scene saved a checkpoint; the next invocation resumes it
+    if run_state(folder, run.command) == "finished":
+        return {**result, **read_outcome(folder, run.command)}
+    if returncode in INTERRUPTED:  # Ctrl-C or SIGTERM: run_scene saved a checkpoint; the next invocation resumes it
         return {**result, "status": "pending", "error": {"returncode": returncode, "exception": "interrupted"}}
     error = {"returncode": returncode, "log_tail": log_tail(folder / LOG), "log": str(folder / LOG),
              "command": argv, "seconds": result["seconds"], "host": result["host"]}
@@ -304,11 +346,12 @@ def run_suite(plan, engine, on_result=None, stream=None) -> dict:
     on_result(outcomes) is called after every finished or failed run (the report is written there).
     Returns {run key: outcome} for every run of the plan."""
     stream = stream or sys.stderr
-    outcomes = {run.key: read_outcome(run.folder) for run in plan.runs}
+    outcomes = {run.key: read_outcome(run.folder, run.command) for run in plan.runs}
     states = [o["status"] for o in outcomes.values()]
     todo = [run for run in plan.runs if outcomes[run.key]["status"] != "finished"]
+    stale = f", {states.count('stale')} stale (other settings: rerun)" if "stale" in states else ""
     print(f"{len(plan.runs)} runs: {states.count('finished')} finished (skipped), {states.count('failed')} failed "
-          f"before (retried), {states.count('pending')} new; engine {engine.name}, {engine.slots} at a time",
+          f"before (retried), {states.count('pending')} new{stale}; engine {engine.name}, {engine.slots} at a time",
           file=stream, flush=True)
     scenes = [s for s in plan.scenes if s.generate is not None and not (Path(s.folder) / "scene.json").exists()
               and any(run.scene == s.name for run in todo)]

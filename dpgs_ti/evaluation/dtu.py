@@ -26,6 +26,7 @@ from scipy.spatial import cKDTree
 from dpgs_ti import arch
 from dpgs_ti.config import CullConfig, DTUEvalConfig
 from dpgs_ti.evaluation import culling
+from dpgs_ti.io.ply import load_ply
 
 
 @dataclass
@@ -54,7 +55,7 @@ def load_ground_truth(gt_dir, scan: int, cfg: DTUEvalConfig = DTUEvalConfig()) -
     for what, path in paths.items():
         if not path.is_file():
             raise FileNotFoundError(f"DTU ground truth for scan {scan}: missing {what} file {path}")
-    cloud = trimesh.load(paths["points"], process=False)
+    cloud = load_ply(paths["points"])
     points = np.asarray(cloud.vertices, dtype=np.float64)
     if points.ndim != 2 or len(points) == 0:
         raise ValueError(f"{paths['points']}: no points")
@@ -257,5 +258,6 @@ def evaluate_dtu(mesh_world_mm: trimesh.Trimesh, gt_dir, scan: int, cull: str = 
 
 
 def metrics_json(metrics: dict) -> str:
-    """One JSON line of a metrics dict (top-level floats rounded to 6 decimals)."""
-    return json.dumps({k: (round(v, 6) if isinstance(v, float) else v) for k, v in metrics.items()})
+    """One JSON line of a metrics dict (top-level floats rounded to 6 decimals); ValueError on a
+    NaN or infinite value, which JSON cannot hold."""
+    return json.dumps({k: (round(v, 6) if isinstance(v, float) else v) for k, v in metrics.items()}, allow_nan=False)

@@ -17,6 +17,13 @@ import numpy as np
 FORMAT = "dpgs-ti checkpoint 1"
 
 
+def created_file_mode() -> int:
+    """The mode ``open(path, "w")`` gives a new file under the process's umask."""
+    umask = os.umask(0o022)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def save_checkpoint(path, store, iteration: int, rng: np.random.Generator | None = None,
                     optimizer=None, extra: dict | None = None):
     """Atomically write ``store`` and the run state to ``path``.
@@ -40,6 +47,7 @@ def save_checkpoint(path, store, iteration: int, rng: np.random.Generator | None
     directory = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=".checkpoint-", suffix=".tmp", dir=directory)
     try:
+        os.chmod(tmp, created_file_mode())  # mkstemp makes 0600; the checkpoint is an output like the others
         with os.fdopen(fd, "wb") as f:
             np.savez(f, meta=np.array(document), **arrays)
             f.flush()

@@ -8,6 +8,8 @@ then green, then blue), opacity is the logit, scales are logs and ``rot`` is the
 converted.
 """
 
+from pathlib import Path
+
 import numpy as np
 
 _TYPES = {"float": "<f4", "float32": "<f4", "double": "<f8", "float64": "<f8"}
@@ -145,3 +147,22 @@ def summarize(params: dict) -> dict:
         "max_scale_q05_q50_q95": quantiles(scales.max(axis=1)),
         "min_scale_q05_q50_q95": quantiles(scales.min(axis=1)),
     }
+
+
+def load_ply(path):
+    """The mesh or point cloud of the PLY file ``path`` as trimesh reads it (``process=False``).
+    Errors name the file: a missing file raises FileNotFoundError, an empty, truncated or non-PLY
+    file ValueError "PATH: not a PLY file (...)" instead of the reader's own traceback."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    with open(path, "rb") as f:
+        magic = f.read(3)
+    if magic != b"ply":
+        raise ValueError(f"{path}: not a PLY file ({'empty' if not magic else 'no ply header'})")
+    try:
+        return trimesh.load(str(path), file_type="ply", process=False)
+    except Exception as err:  # noqa: BLE001 -- trimesh raises anything from a damaged body
+        raise ValueError(f"{path}: not a PLY file ({type(err).__name__}: {err})") from None

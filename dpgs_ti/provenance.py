@@ -1,0 +1,128 @@
+"""What a run's outputs depend on, so that a result is never taken for another run's: every setting
+that shapes them (the training configuration, the command-line choices of scene, views, prior and
+initialisation, and the loader, PatchMatch, fusion and initialisation settings they use), a hash of
+those settings, the git commit and the package versions; and the JSON writer that puts
+metrics.json in place atomically.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import subprocess
+import tempfile
+from importlib import metadata
+from pathlib import Path
+
+from dpgs_ti.config import as_dict
+from dpgs_ti.io.checkpoint import created_file_mode
+
+PACKAGES = ("dpgs-ti", "taichi", "numpy", "opencv-python-headless", "trimesh", "scikit-image", "pycolmap", "scipy")
+# RunOptions fields that do not change what a run computes
+NOT_SETTINGS = ("out_dir", "progress", "resume", "overwrite", "resume_with_changes")
+
+
+def _plain(document):
+    """JSON's view of ``document`` (tuples become lists), so that a document read back compares equal."""
+    return json.loads(json.dumps(document, default=str))
+
+
+def run_settings(opts, cfg) -> dict:
+    """Every setting that shapes the outputs of a run of ``opts`` (pipeline.RunOptions, its
+    defaults already applied) with ``cfg`` (TrainConfig), as plain JSON data."""
+    from dpgs_ti import config
+
+    run = {k: v for k, v in dataclasses.asdict(opts).items() if k not in NOT_SETTINGS}
+    model = None
+    if opts.normal_model:
+        model = as_dict(config.normal_model_preset(opts.normal_model_preset, opts.normal_model_overrides))
+    return _plain({
+        "train": as_dict(cfg), "run": run, "normal_model": model,
+        "scene_load": as_dict(config.SceneLoadConfig()), "normal_prior": as_dict(config.NormalPriorConfig()),
+        "patchmatch": as_dict(config.PatchMatchConfig()), "fusion": as_dict(config.FusionConfig()),
+        "colmap_init": as_dict(config.ColmapInitConfig()), "random_init": as_dict(config.RandomInitConfig()),
+    })
+
+
+def settings_hash(settings: dict) -> str:
+    """SHA-256 of the settings document (keys sorted)."""
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()
+
+
+def _flat(document, prefix="") -> dict:
+    if not isinstance(document, dict):
+        return {prefix[:-1]: document}
+    out = {}
+    for key, value in document.items():
+        out.update(_flat(value, f"{prefix}{key}."))
+    return out
+
+
+def settings_changes(before: dict, after: dict) -> list:
+    """["train.iterations: 100 -> 200", ...] for every setting that differs (dotted names)."""
+    a, b = _flat(before), _flat(after)
+    return [f"{key}: {json.dumps(a.get(key))} -> {json.dumps(b.get(key))}"
+            for key in sorted(set(a) | set(b)) if a.get(key) != b.get(key)]
+
+
+def git_commit() -> dict:
+    """{"commit": HEAD of the checkout this code runs from (None outside git), "dirty": uncommitted changes}."""
+    root = Path(__file__).resolve().parents[1]
+
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=root, capture_output=True, text=True, timeout=10)
+
+    try:
+        head = git("rev-parse", "HEAD")
+        if head.returncode != 0:
+            return {"commit": None, "dirty": None}
+        status = git("status", "--porcelain", "--untracked-files=no")
+        return {"commit": head.stdout.strip(), "dirty": bool(status.stdout.strip())}
+    except (OSError, subprocess.TimeoutExpired):
+        return {"commit": None, "dirty": None}
+
+
+def package_versions() -> dict:
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def provenance(settings: dict) -> dict:
+    """The block metrics.json carries: settings hash, git commit, package versions."""
+    return {"settings_hash": settings_hash(settings), "git": git_commit(), "packages": package_versions()}
+
+
+def finite_or_none(value):
+    """``value`` with every NaN or infinite float replaced by None (JSON has no NaN)."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_or_none(v) for v in value]
+    return value
+
+
+def write_json_atomically(path, document):
+    """Write ``document`` as JSON (no NaN: ValueError) to a temporary file beside ``path``, then
+    rename it over ``path``: a reader sees the old file or the whole new one, never a part."""
+    path = Path(path)
+    text = json.dumps(document, indent=2, default=str, allow_nan=False)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}-", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(tmp, created_file_mode())  # mkstemp makes 0600; metrics.json is read by others
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
