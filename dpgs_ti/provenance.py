@@ -36,6 +36,7 @@ def run_settings(opts, cfg) -> dict:
     from dpgs_ti import config
 
     run = {k: v for k, v in dataclasses.asdict(opts).items() if k not in NOT_SETTINGS}
+    run["normal_model_overrides"] = dict(opts.normal_model_overrides or {})  # None and {} say the same
     model = None
     if opts.normal_model:
         model = as_dict(config.normal_model_preset(opts.normal_model_preset, opts.normal_model_overrides))

@@ -26,3 +26,12 @@ def store():
     from fields.gaussians import GaussianStore
 
     return GaussianStore(64, sh_degree=3)
+
+
+@pytest.fixture(scope="session")
+def tiny_scene_folder(tmp_path_factory):
+    """The textured_object scene at 64x48 (seed 0), generated once per session (generation costs about
+    a minute on 2 loaded cores); a test that changes it works on a copy."""
+    from scenes.synthetic import make_scene
+
+    return make_scene("textured_object", tmp_path_factory.mktemp("tiny_scene"), width=64, height=48, seed=0)

@@ -30,10 +30,8 @@ def load_tool(name):
 
 
 @pytest.fixture(scope="module")
-def scene_dir(tmp_path_factory):
-    from scenes.synthetic import make_scene
-
-    return make_scene("textured_object", tmp_path_factory.mktemp("scene"), width=WIDTH, height=HEIGHT, seed=0)
+def scene_dir(tiny_scene_folder):
+    return tiny_scene_folder  # WIDTH x HEIGHT
 
 
 @pytest.fixture

@@ -135,7 +135,9 @@ def test_resume_skips_finished_runs_retries_failed_ones_and_continues_interrupte
     plan = build_plan(tmp_path / "out", "small", [str(broken)], [0], methods=["rgb", "normal", "full"])
     full, rgb, normal = (plan.run_for("not_a_scene", m, 0) for m in ("full", "rgb", "normal"))
     full.folder.mkdir(parents=True)
-    (full.folder / "metrics.json").write_text(json.dumps(fake_metrics(broken, 2.0, 1.0, 3.0)))
+    finished = {**fake_metrics(broken, 2.0, 1.0, 3.0),  # finished with the settings of full's own command
+                "provenance": {"settings_hash": runner.command_settings_hash(full.command)}}
+    (full.folder / "metrics.json").write_text(json.dumps(finished))
     normal.folder.mkdir(parents=True)
     (normal.folder / "checkpoint.npz").write_bytes(b"")  # interrupted: continued with --resume
     stream = io.StringIO()
@@ -144,10 +146,11 @@ def test_resume_skips_finished_runs_retries_failed_ones_and_continues_interrupte
     assert "3 runs: 1 finished (skipped), 0 failed before (retried), 2 new" in log
     assert "start  not_a_scene/full" not in log and not (full.folder / "run.log").exists()
     assert outcomes[full.key]["status"] == "finished"
-    for run in (rgb, normal):
+    # rgb fails on the scene; normal's resume first checks its (empty, unreadable) checkpoint
+    for run, reason in ((rgb, "neither a DTU layout"), (normal, "not a readable dpgs-ti checkpoint")):
         assert outcomes[run.key]["status"] == "failed", outcomes[run.key]
         error = json.loads((run.folder / "error.json").read_text())
-        assert error["returncode"] == 2 and any("neither a DTU layout" in line for line in error["log_tail"])
+        assert error["returncode"] == 2 and any(reason in line for line in error["log_tail"]), error
         assert re.search(rf"FAILED {run.key} .*return code 2", log)
     assert "--resume" in (normal.folder / "run.log").read_text()
     assert "--resume" not in (rgb.folder / "run.log").read_text()

@@ -28,13 +28,12 @@ def tiny_config(**overrides):
 
 
 @pytest.fixture(scope="module")
-def tiny_scene(tmp_path_factory):
+def tiny_scene(tmp_path_factory, tiny_scene_folder):
     from scenes.init_points import InitialPoints, ply_points, write_ply
     from scenes.load import load_scene
-    from scenes.synthetic import make_scene
 
     root = tmp_path_factory.mktemp("scene")
-    folder = make_scene("textured_object", root, width=WIDTH, height=HEIGHT, seed=0)
+    folder = tiny_scene_folder  # WIDTH x HEIGHT
     points = ply_points(folder / "points_gt.ply")
     pick = np.random.default_rng(0).choice(len(points), size=400, replace=False)
     init = InitialPoints(points.xyz[pick], np.clip(points.rgb[pick], 0, 1), "ply", "ply")
@@ -85,6 +84,46 @@ def test_run_scene_writes_outputs_that_load(finished_run):
     assert read_meta(out / "checkpoint.npz")["iteration"] == ITERATIONS
 
 
+def test_metrics_carry_the_settings_hash_of_the_same_command(finished_run, tiny_scene):
+    import taichi
+
+    from dpgs_ti.benchmark.runner import command_settings_hash, metrics_match
+
+    out, metrics = finished_run
+    folder, _, _, init_path = tiny_scene
+    command = ["python", "tools/run_scene.py", str(folder), "--init", str(init_path), "--iters", str(ITERATIONS),
+               "--set", f"resolution=[{WIDTH},{HEIGHT}]", "--set", "gaussians.initial_capacity=2048",
+               "--out", "elsewhere", "--no-progress"]  # the run of finished_run as a command line
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["provenance"]["settings_hash"] == command_settings_hash(command)
+    assert metrics_match(out, command) and not metrics_match(out, command + ["--no-ds"])
+    assert saved["settings"]["run"]["init"] == str(init_path) and saved["settings"]["train"]["iterations"] == ITERATIONS
+    assert saved["provenance"]["packages"]["taichi"] == taichi.__version__
+    commit = saved["provenance"]["git"]["commit"]
+    assert commit is None or len(commit) == 40
+    assert not list(out.glob(".metrics.json-*"))  # the atomic write left no temporary file
+
+
+def test_remesh_of_a_run_without_evaluation_prints_the_new_figures(finished_run, tmp_path, capsys, monkeypatch):
+    import importlib.util
+    from pathlib import Path
+
+    out, _ = finished_run
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    metrics = json.loads((run / "metrics.json").read_text())
+    metrics["evaluation"] = None  # as a run without ground truth (or with it given only to remesh) records it
+    (run / "metrics.json").write_text(json.dumps(metrics))
+    spec = importlib.util.spec_from_file_location("remesh_run_cli", Path(__file__).parents[1] / "tools" / "remesh_run.py")
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    monkeypatch.setenv("DPGS_DTYPE", "f64")
+    assert tool.main([str(run), "--set", "min_component_faces=1"]) == 0
+    printed = capsys.readouterr().out
+    after = json.loads((run / "metrics.json").read_text())["evaluation"]
+    assert f"overall {after['overall']:.3f} mm" in printed and "->" not in printed, printed
+
+
 @pytest.fixture(scope="module")
 def trainer(tiny_scene):
     from dpgs_ti.train import Trainer
@@ -94,24 +133,50 @@ def trainer(tiny_scene):
     return Trainer(scene, init.xyz, init.rgb, tiny_config(iterations=40, loss={"dp_from_iter": 1, "ds_from_iter": 1}))
 
 
-def test_resumed_run_ends_with_the_same_gaussians(trainer, tmp_path):
-    from dpgs_ti.io.checkpoint import load_checkpoint, save_checkpoint
+def test_run_stopped_by_sigterm_resumes_to_the_same_gaussians(trainer, tmp_path, monkeypatch):
+    """SIGTERM (a scheduler, timeout) half-way through training: the loop checkpoints and raises
+    Interrupted; training on from that checkpoint ends with the Gaussians of an uninterrupted run."""
+    import os
+    import signal
 
-    for _ in range(20):
-        trainer.step()
-    path = tmp_path / "checkpoint.npz"
-    save_checkpoint(path, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, trainer.state_extra())
-    for _ in range(20):
+    from dpgs_ti.io.checkpoint import load_checkpoint, read_meta, save_checkpoint
+    from dpgs_ti.pipeline import Interrupted, train_with_checkpoints
+
+    start = tmp_path / "start.npz"
+    save_checkpoint(start, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, trainer.state_extra())
+    first = trainer.iteration
+    for _ in range(40):
         trainer.step()
     straight = trainer.store.get_params()
     assert trainer.history.densify_events  # densification ran in the second half, so it is covered too
-    state = load_checkpoint(path, trainer.store)
+
+    state = load_checkpoint(start, trainer.store)
     trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
-    assert trainer.iteration == 20 and len(trainer.history.records) == 20
-    for _ in range(20):
-        trainer.step()
+    step = trainer.step
+
+    def step_then_terminate():
+        record = step()
+        if trainer.iteration == first + 20:
+            os.kill(os.getpid(), signal.SIGTERM)  # delivered to this process, as a scheduler sends it
+        return record
+
+    monkeypatch.setattr(trainer, "step", step_then_terminate)
+    cfg = dataclasses.replace(trainer.cfg, iterations=first + 40)
+    path = tmp_path / "checkpoint.npz"
+    settings = {"train": {"iterations": cfg.iterations}}
+    with pytest.raises(Interrupted, match="SIGTERM") as stopped:
+        train_with_checkpoints(trainer, cfg, path, progress=False, settings=settings)
+    assert stopped.value.signum == signal.SIGTERM and signal.getsignal(signal.SIGTERM) is not None
+    meta = read_meta(path)
+    assert meta["iteration"] == first + 20 and meta["extra"]["settings"] == settings
+    monkeypatch.setattr(trainer, "step", step)
+
+    state = load_checkpoint(path, trainer.store)  # the resume, as run_scene --resume does it
+    trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
+    assert trainer.iteration == first + 20 and len(trainer.history.records) == first + 20
+    train_with_checkpoints(trainer, cfg, path, progress=False, settings=settings)
     resumed = trainer.store.get_params()
-    assert len(resumed["mean"]) == len(straight["mean"])
+    assert trainer.iteration == first + 40 and len(resumed["mean"]) == len(straight["mean"])
     for key in straight:
         np.testing.assert_allclose(resumed[key], straight[key], rtol=1e-7, atol=1e-9, err_msg=key)
 

@@ -64,7 +64,7 @@ def _read(path, with_arrays: bool):
         with np.load(path, allow_pickle=False) as data:
             meta = json.loads(str(data["meta"]))
             arrays = {tuple(key.split("/", 1)): data[key] for key in data.files if key != "meta" and with_arrays}
-    except (OSError, zipfile.BadZipFile, KeyError, ValueError) as error:
+    except (OSError, EOFError, zipfile.BadZipFile, KeyError, ValueError) as error:  # EOFError: an empty file
         raise ValueError(f"{path}: not a readable dpgs-ti checkpoint ({error})") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise ValueError(f"{path}: format {meta.get('format') if isinstance(meta, dict) else None!r}, "
