@@ -409,10 +409,12 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     out_dir = Path(opts.out_dir)
     checkpoint = out_dir / "checkpoint.npz"
     opts = with_defaults(opts)
-    settings = run_settings(opts, cfg)
+    shaping = run_settings(opts, cfg)  # every setting that shapes the outputs (arch settings are below)
     preflight.check_options(opts.views, opts.resume, opts.overwrite, opts.resume_with_changes)
     preflight.check_output_folder(out_dir, opts.resume, opts.overwrite)
-    resumed_changes = check_resume(opts, checkpoint, settings) if opts.resume else None
+    resumed_changes = check_resume(opts, checkpoint, shaping) if opts.resume else None
+    if opts.resume:  # the run is unfinished again until its new metrics.json is in place
+        (out_dir / "metrics.json").unlink(missing_ok=True)
     timings = {}
     t = time.perf_counter()
     scene, folder = prepare_scene(opts, cfg, out_dir)
@@ -446,7 +448,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     depth_error_initial = median_depth_error(trainer, scene)
     t = time.perf_counter()
     start_iteration = trainer.iteration
-    train_with_checkpoints(trainer, cfg, checkpoint, opts.progress, settings)
+    train_with_checkpoints(trainer, cfg, checkpoint, opts.progress, shaping)
     timings["train_s"] = time.perf_counter() - t
     done = trainer.iteration - start_iteration
 
@@ -481,8 +483,8 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         "normal_prior": scene.meta["prior_used"], "normal_model": scene.meta["normal_model"],
         "mesh": {"vertices": len(mesh.vertices), "faces": len(mesh.faces)},
         "evaluation": evaluation, "densify_events": trainer.history.densify_events,
-        "config": as_dict(cfg), "settings": settings, "resumed_with_changes": resumed_changes,
-        "provenance": provenance(settings),
+        "config": as_dict(cfg), "settings": shaping, "resumed_with_changes": resumed_changes,
+        "provenance": provenance(shaping),
     }
     metrics = finite_or_none(json.loads(json.dumps(metrics, default=str)))
     write_json_atomically(out_dir / "metrics.json", metrics)  # last: its presence means the run is complete

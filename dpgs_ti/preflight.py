@@ -94,7 +94,8 @@ def check_initial_points(scene, xyz: np.ndarray, source: str):
     for camera in scene.cameras:
         uv, z = camera.project(xyz)
         with np.errstate(invalid="ignore"):
-            inside = (z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height)
+            inside = ((z > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < camera.width)
+                      & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height))
         if inside.any():
             return
     raise ValueError(f"initial points {source}: none of the {len(xyz)} points projects into any view (are they "

@@ -261,7 +261,8 @@ def test_eval_refuses_a_mesh_in_other_units_before_evaluating(scene_dir, tmp_pat
     # the stated thresholds, on plain boxes
     unit = np.array([[0, 0, 0], [1, 1, 1.0]])
     assert tool.box_mismatch(unit, unit * 9.9) is None and "factor" in tool.box_mismatch(unit, unit * 10.1)
-    assert tool.box_mismatch(unit, unit + [0.89, 0, 0]) is None and "overlap" in tool.box_mismatch(unit, unit + [0.91, 0, 0])
+    assert tool.box_mismatch(unit, unit + [0.89, 0, 0]) is None
+    assert "overlap" in tool.box_mismatch(unit, unit + [0.91, 0, 0])
 
 
 def test_eval_nan_result_is_an_error_and_never_json(scene_dir, tmp_path, eval_cli):

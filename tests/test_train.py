@@ -114,7 +114,8 @@ def test_remesh_of_a_run_without_evaluation_prints_the_new_figures(finished_run,
     metrics = json.loads((run / "metrics.json").read_text())
     metrics["evaluation"] = None  # as a run without ground truth (or with it given only to remesh) records it
     (run / "metrics.json").write_text(json.dumps(metrics))
-    spec = importlib.util.spec_from_file_location("remesh_run_cli", Path(__file__).parents[1] / "tools" / "remesh_run.py")
+    tool_path = Path(__file__).parents[1] / "tools" / "remesh_run.py"
+    spec = importlib.util.spec_from_file_location("remesh_run_cli", tool_path)
     tool = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(tool)
     monkeypatch.setenv("DPGS_DTYPE", "f64")
@@ -139,6 +140,7 @@ def test_run_stopped_by_sigterm_resumes_to_the_same_gaussians(trainer, tmp_path,
     import os
     import signal
 
+    from dpgs_ti import arch
     from dpgs_ti.io.checkpoint import load_checkpoint, read_meta, save_checkpoint
     from dpgs_ti.pipeline import Interrupted, train_with_checkpoints
 
@@ -178,7 +180,10 @@ def test_run_stopped_by_sigterm_resumes_to_the_same_gaussians(trainer, tmp_path,
     resumed = trainer.store.get_params()
     assert trainer.iteration == first + 40 and len(resumed["mean"]) == len(straight["mean"])
     for key in straight:
-        np.testing.assert_allclose(resumed[key], straight[key], rtol=1e-7, atol=1e-9, err_msg=key)
+        if arch.settings().arch == "cpu":  # the same seed twice is bit-identical on the CPU (README "Determinism")
+            np.testing.assert_array_equal(resumed[key], straight[key], err_msg=key)
+        else:  # GPU float atomics add in thread order
+            np.testing.assert_allclose(resumed[key], straight[key], rtol=1e-7, atol=1e-9, err_msg=key)
 
 
 @pytest.mark.parametrize("switch,term", [("use_dp", "dp"), ("use_ds", "ds"), ("use_normal_prior", "normal")])

@@ -40,6 +40,9 @@ def _edge_smoothing_abs(depth: ti.template(), rs: ti.i32, prior: ti.template(), 
                         pair_i: ti.template(), pair_j: ti.template(), pair_valid: ti.template(),
                         n_valid: ti.template(), n_pairs: ti.i32, K_inv: ti.math.mat3, weight: float,
                         loss: ti.template()):
+    # serial (a few thousand pairs): a pixel shared by several pairs then gets its depth gradient
+    # summed in pair order every run, not in thread order
+    ti.loop_config(serialize=True)
     for k in range(n_pairs):
         if pair_valid[k] != 0:
             p = pair_i[k]

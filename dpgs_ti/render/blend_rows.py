@@ -322,7 +322,10 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool):
         p_dist: ti.template(),
         p_absgrad2d: ti.template(),
     ):
-        """Add each intersection's sums to its Gaussian's gradients (atomic adds)."""
+        """Add each intersection's sums to its Gaussian's gradients, in intersection order: one
+        serial pass, so that a Gaussian's float sum is the same every run (parallel atomic adds
+        sum in thread order and made same-seed runs differ by ~1e-8 relative per iteration)."""
+        ti.loop_config(serialize=True)
         for k in range(n_isect):
             g = ids[slot, k]
             s = sums[k]
