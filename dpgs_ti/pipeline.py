@@ -25,7 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dpgs_ti import preflight
 from dpgs_ti.config import TrainConfig, as_dict
+from dpgs_ti.provenance import finite_or_none, provenance, run_settings, settings_changes, write_json_atomically
 
 DEFAULT_SCENE = "textured_object"
 DEFAULT_VIEWS = (22, 25, 28)  # DTU's small-overlap triple [method §1.1]
@@ -52,10 +54,17 @@ class RunOptions:
     tnt_gt: str | None = None  # Tanks and Temples evaluation folder; default: in or beside a COLMAP scene folder
     resume: bool = False
     progress: bool = True
+    overwrite: bool = False  # replace another run's outputs in out_dir (else such a folder is refused)
+    resume_with_changes: bool = False  # resume although the settings differ from the checkpoint's
 
 
 class Interrupted(Exception):
-    """Raised after Ctrl-C once the checkpoint is safely written."""
+    """Raised after Ctrl-C (SIGINT) or SIGTERM once the checkpoint is safely written; ``signum``
+    is the signal (tools/run_scene.py exits with 128 + signum: 130, 143)."""
+
+    def __init__(self, message: str, signum: int = signal.SIGINT):
+        super().__init__(message)
+        self.signum = int(signum)
 
 
 def peak_memory_mb() -> float:
@@ -64,6 +73,28 @@ def peak_memory_mb() -> float:
 
 def _log(msg: str):
     print(msg, file=sys.stderr, flush=True)
+
+
+def with_defaults(opts: RunOptions) -> RunOptions:
+    """``opts`` with the defaults that depend on other options filled in (the initialisation)."""
+    if opts.init is None:
+        return dataclasses.replace(opts, init="auto" if opts.scene is None else "colmap-dense")
+    return opts
+
+
+def check_resume(opts: RunOptions, checkpoint: Path, settings: dict) -> list | None:
+    """Before any work: the checkpoint exists and was trained with ``settings``; else ValueError
+    naming the settings that differ (unless opts.resume_with_changes: then those are returned)."""
+    from dpgs_ti.io.checkpoint import read_meta
+
+    if not checkpoint.exists():
+        raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint}")
+    saved = read_meta(checkpoint)["extra"].get("settings")
+    changes = ["(the checkpoint records no settings)"] if saved is None else settings_changes(saved, settings)
+    if changes and not opts.resume_with_changes:
+        raise ValueError(f"--resume: {checkpoint} was trained with other settings: {'; '.join(changes)}. Resume "
+                         f"with the same settings, or give --resume-with-changes")
+    return changes or None
 
 
 # -- stage 1: the scene ---------------------------------------------------------------------------
@@ -135,7 +166,6 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
     """Load (or, for the default, generate) the scene at the training resolution, with its normal
     prior (choose_normal_prior). Fails before any training work with a message naming the bad input."""
     from scenes.colmap import is_colmap_folder
-    from scenes.load import load_scene
     from scenes.priors import attach_normal_priors
 
     if opts.scene is None:
@@ -171,6 +201,11 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
     scene, probe, downscale = load_training_views(folder, views, opts.n_views, cfg, normals)
     if len(scene.views) < 2:
         raise ValueError(f"scene {folder}: {len(scene.views)} view(s) selected; DP-GS needs at least 2")
+    preflight.check_scene(scene)
+    if opts.init not in (None, "colmap-dense") and str(opts.init).lower().endswith(".ply"):
+        from scenes.init_points import ply_points
+
+        preflight.check_initial_points(scene, ply_points(opts.init).xyz, opts.init)
     model_run = None
     if prior == "model":
         model_run = run_normal_model(opts, scene, probe, folder, out_dir)
@@ -256,22 +291,28 @@ def load_heldout_views(folder: Path, scene, downscale: int) -> list:
 
 
 # -- stage 2: training with checkpoints -----------------------------------------------------------
-def _save(trainer, path: Path):
+def _save(trainer, path: Path, settings: dict | None):
     from dpgs_ti.io.checkpoint import save_checkpoint
 
-    save_checkpoint(path, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, trainer.state_extra())
+    extra = {**trainer.state_extra(), "settings": settings}
+    save_checkpoint(path, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, extra)
 
 
-def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress: bool):
-    """Run the remaining iterations; checkpoint on schedule, at the end, and on Ctrl-C."""
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C, and a scheduler's or timeout's stop
+
+
+def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress: bool, settings: dict | None = None):
+    """Run the remaining iterations; checkpoint on schedule, at the end, and on Ctrl-C or SIGTERM
+    (then raise Interrupted). ``settings`` (provenance.run_settings) go into the checkpoint, so that
+    a resume can tell whether it continues the same run."""
     from tqdm import tqdm
 
     interrupted = []
 
-    def on_sigint(signum, frame):
+    def on_stop(signum, frame):
         interrupted.append(signum)
 
-    previous = signal.signal(signal.SIGINT, on_sigint)
+    previous = {signum: signal.signal(signum, on_stop) for signum in STOP_SIGNALS}
     bar = None  # made after the first iteration, so that its rate and ETA leave out the compilation
     latest_psnr = {}  # view -> PSNR of its latest iteration: the bar shows their mean, not one view's
     active = {name for name, on in trainer.active_terms(trainer.iteration + 1).items() if on}
@@ -298,16 +339,18 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
             bar.set_postfix_str(f"loss {losses['total']:.4f} = {terms} | psnr {psnr:.2f} (mean of {len(latest_psnr)} "
                                 f"views) G {record.gaussians}", refresh=False)
             if cfg.checkpoint_interval > 0 and trainer.iteration % cfg.checkpoint_interval == 0:
-                _save(trainer, checkpoint)
+                _save(trainer, checkpoint, settings)
             if interrupted:
-                _save(trainer, checkpoint)
-                raise Interrupted(f"interrupted at iteration {trainer.iteration}; checkpoint saved to {checkpoint} "
-                                  f"(continue with --resume)")
-        _save(trainer, checkpoint)
+                _save(trainer, checkpoint, settings)
+                name = signal.Signals(interrupted[0]).name
+                raise Interrupted(f"interrupted ({name}) at iteration {trainer.iteration}; checkpoint saved to "
+                                  f"{checkpoint} (continue with --resume)", interrupted[0])
+        _save(trainer, checkpoint, settings)
     finally:
         if bar is not None:
             bar.close()
-        signal.signal(signal.SIGINT, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 # -- stage 3: mesh --------------------------------------------------------------------------------
@@ -441,12 +484,14 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     from scenes.init_points import initial_points, thin_to_training_pixels
 
     out_dir = Path(opts.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     checkpoint = out_dir / "checkpoint.npz"
-    if opts.resume and not checkpoint.exists():
-        raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint}")
-    if opts.init is None:
-        opts = dataclasses.replace(opts, init="auto" if opts.scene is None else "colmap-dense")
+    opts = with_defaults(opts)
+    shaping = run_settings(opts, cfg)  # every setting that shapes the outputs (arch settings are below)
+    preflight.check_options(opts.views, opts.resume, opts.overwrite, opts.resume_with_changes)
+    preflight.check_output_folder(out_dir, opts.resume, opts.overwrite)
+    resumed_changes = check_resume(opts, checkpoint, shaping) if opts.resume else None
+    if opts.resume:  # the run is unfinished again until its new metrics.json is in place
+        (out_dir / "metrics.json").unlink(missing_ok=True)
     timings = {}
     t = time.perf_counter()
     scene, folder = prepare_scene(opts, cfg, out_dir)
@@ -466,6 +511,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     else:
         points = initial_points(scene, opts.init, work_dir=out_dir / "init")
     timings["init_s"] = time.perf_counter() - t
+    preflight.check_initial_points(scene, points.xyz, points.requested)
     thinning = points.stats.get("thinning")
     _log(f"initial points: {len(points)} from {points.method}"
          + (f" (fell back: {points.fallback_reason})" if points.fallback_reason else "")
@@ -485,7 +531,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     depth_error_initial = median_depth_error(trainer, scene)
     t = time.perf_counter()
     start_iteration = trainer.iteration
-    train_with_checkpoints(trainer, cfg, checkpoint, opts.progress)
+    train_with_checkpoints(trainer, cfg, checkpoint, opts.progress, shaping)
     timings["train_s"] = time.perf_counter() - t
     done = trainer.iteration - start_iteration
     # the first iteration compiles the kernels: the speed a user waits for is the rest's
@@ -536,10 +582,12 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         "normal_prior": scene.meta["prior_used"], "normal_model": scene.meta["normal_model"],
         "mesh": {"vertices": len(mesh.vertices), "faces": len(mesh.faces)},
         "evaluation": evaluation, "densify_events": trainer.history.densify_events,
-        "config": as_dict(cfg),
+        "config": as_dict(cfg), "settings": shaping, "resumed_with_changes": resumed_changes,
+        "provenance": provenance(shaping),
     }
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
+    metrics = finite_or_none(json.loads(json.dumps(metrics, default=str)))
     write_run_report(out_dir, metrics)
+    write_json_atomically(out_dir / "metrics.json", metrics)  # last: its presence means the run is complete
     return metrics
 
 
