@@ -137,6 +137,33 @@ def _skip_destroyed_trees():
     builder._dpgs_patched = True
 
 
+def clear_gradients_except(tree_ids: set):
+    """Zero the gradients of every live field tree but those in ``tree_ids`` (what
+    ``ti.ad.Tape(clear_gradients=True)`` does on entry, which also zeroes the unused capacity of
+    the large per-Gaussian trees: the caller clears their live part itself)."""
+    from taichi._kernels import clear_gradients
+    from taichi.lang import impl, snode
+    from taichi.lang.enums import SNodeGradType
+
+    prog = impl.get_runtime().prog
+    impl.get_runtime().materialize()
+
+    def visit(node):
+        places = []
+        for i in range(node.ptr.get_num_ch()):
+            child = node.ptr.get_ch(i)
+            if not child.is_place():
+                visit(snode.SNode(child))
+            elif child.get_snode_grad_type() == SNodeGradType.ADJOINT:
+                places.append(child.get_expr())
+        if places:
+            clear_gradients(tuple(places))
+
+    for i in range(prog.get_snode_tree_size()):
+        if i not in _destroyed_trees and i not in tree_ids:
+            visit(snode.SNode(prog.get_snode_root(i)))
+
+
 def init(arch: str | None = None, dtype: str | None = None, debug: bool = False) -> Settings:
     """Start Taichi once for the process and return the settings in force."""
     global _settings

@@ -163,6 +163,16 @@ class Trainer:
         ti.sync()
         self.stage_seconds.setdefault(name, []).append(time.perf_counter() - t0)
 
+    def clear_gradients(self):
+        """Zero every gradient before an iteration's tape: Taichi's own clearing (the Tape's
+        default) for every field tree but the store's and the projections', whose capacity is
+        mostly unused (about 60 bytes of gradient per Gaussian of capacity, 2^18 by default), so
+        only their live part is zeroed."""
+        proj = self.renderer.proj
+        arch.clear_gradients_except({self.store.tree_id, proj.tree_id})
+        self.store.clear_gradients()
+        proj.clear_gradients(REF_SLOT, self.store.count)
+
     def _add_losses(self, terms: dict, cam: Camera, view: int) -> dict:
         """Add every active term to self.loss (on the caller's tape); returns each term's value."""
         weights = self.cfg.loss.geometry
@@ -207,7 +217,9 @@ class Trainer:
         src = self.cameras[neighbour]
         uses_neighbour = terms["dp"] or terms["geo"] or terms["ncc"]
         stage = self._stage
-        tape = ti.ad.Tape(self.loss)
+        with stage("clear_gradients"):
+            self.clear_gradients()
+        tape = ti.ad.Tape(self.loss, clear_gradients=False)
         tape.eval_on_exit = False  # the backward runs below, as a stage of its own
         with tape:
             with stage("render"):

@@ -13,6 +13,12 @@ import taichi as ti
 from dpgs_ti import arch
 
 
+@ti.kernel
+def _zero_slot_first(f: ti.template(), slot: ti.i32, n: ti.i32):
+    for i in range(n):
+        f[slot, i] = ti.zero(f[slot, i])
+
+
 class FieldGroup:
     """Fields of one shape allocated together in one SNode tree, so that a group can be freed
     with ``destroy()`` when it is replaced by a larger one (Taichi allows at most 512 trees)."""
@@ -37,6 +43,10 @@ class FieldGroup:
 
     def destroy(self):
         self._tree.destroy()
+
+    @property
+    def tree_id(self) -> int:
+        return self._tree.id
 
 
 class FrameBuffers(FieldGroup):
@@ -94,6 +104,11 @@ class ProjectedBuffers(FieldGroup):
             "depth": (None, real, False), "absgrad2d": (2, real, False), "radius": (None, ti.i32, False),
             "rect": (4, ti.i32, False),  # tile x0, y0, x1, y1 (inclusive)
             "order": (None, ti.i32, False)}))  # Gaussian ids sorted front to back (binning)
+
+    def clear_gradients(self, slot: int, n: int):
+        """Zero the gradients of slot ``slot``'s first ``n`` Gaussians (the rest is never read)."""
+        for f in (self.mean2d, self.conic, self.opacity, self.color, self.normal, self.dist):
+            _zero_slot_first(f.grad, slot, n)
 
 
 class TileLists(FieldGroup):

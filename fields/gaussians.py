@@ -35,6 +35,12 @@ def sh_count(degree: int) -> int:
     return (degree + 1) ** 2
 
 
+@ti.kernel
+def _zero_first(f: ti.template(), n: ti.i32):
+    for i in range(n):
+        f[i] = ti.zero(f[i])
+
+
 class GaussianStore:
     def __init__(self, capacity: int = 4096, sh_degree: int = 3):
         arch.settings()
@@ -79,6 +85,15 @@ class GaussianStore:
         self._tree = builder.finalize()
         self.capacity = capacity
         return old
+
+    @property
+    def tree_id(self) -> int:
+        return self._tree.id
+
+    def clear_gradients(self):
+        """Zero the parameters' gradients of the live Gaussians (the rest is never read)."""
+        for f in self.params.values():
+            _zero_first(f.grad, self.count)
 
     def __getattr__(self, name):
         # store.mean, store.quat, ... are the parameter fields

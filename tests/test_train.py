@@ -226,6 +226,34 @@ def test_run_stopped_by_sigterm_resumes_to_the_same_gaussians(trainer, tmp_path,
             np.testing.assert_allclose(resumed[key], straight[key], rtol=1e-7, atol=1e-9, err_msg=key)
 
 
+def test_clearing_only_live_gradients_matches_the_tapes_full_clearing(trainer, tmp_path, monkeypatch):
+    """Trainer.clear_gradients zeroes the store's and projections' gradients of the live Gaussians
+    only: with garbage in every gradient beforehand, a step updates the Gaussians exactly as a step
+    after Taichi's own clearing of every gradient (ti.ad.clear_all_gradients) does."""
+    import taichi as ti
+
+    from dpgs_ti.io.checkpoint import load_checkpoint, save_checkpoint
+
+    start = tmp_path / "start.npz"
+    save_checkpoint(start, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, trainer.state_extra())
+
+    def step_from_start():
+        state = load_checkpoint(start, trainer.store)
+        trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
+        for f in [*trainer.store.params.values(), *(getattr(trainer.renderer.proj, k) for k in
+                                                    ("mean2d", "conic", "opacity", "color", "normal", "dist"))]:
+            f.grad.from_numpy(np.full(f.grad.to_numpy().shape, 1e3))
+        trainer.step()
+        return trainer.store.get_params()
+
+    live_only = step_from_start()
+    with monkeypatch.context() as m:
+        m.setattr(trainer, "clear_gradients", ti.ad.clear_all_gradients)
+        full = step_from_start()
+    for key in full:
+        np.testing.assert_array_equal(live_only[key], full[key], err_msg=key)
+
+
 @pytest.mark.parametrize("switch,term", [("use_dp", "dp"), ("use_ds", "ds"), ("use_normal_prior", "normal")])
 def test_ablation_switches_remove_their_loss_term(trainer, switch, term):
     full = trainer.cfg
