@@ -11,12 +11,7 @@ import numpy as np
 import taichi as ti
 
 from dpgs_ti import arch
-
-
-@ti.kernel
-def _zero_slot_first(f: ti.template(), slot: ti.i32, n: ti.i32):
-    for i in range(n):
-        f[slot, i] = ti.zero(f[slot, i])
+from fields.zeroing import zero_slot_first
 
 
 class FieldGroup:
@@ -108,7 +103,7 @@ class ProjectedBuffers(FieldGroup):
     def clear_gradients(self, slot: int, n: int):
         """Zero the gradients of slot ``slot``'s first ``n`` Gaussians (the rest is never read)."""
         for f in (self.mean2d, self.conic, self.opacity, self.color, self.normal, self.dist):
-            _zero_slot_first(f.grad, slot, n)
+            zero_slot_first(f.grad, slot, n)
 
 
 class TileLists(FieldGroup):

@@ -24,6 +24,7 @@ import numpy as np
 import taichi as ti
 
 from dpgs_ti import arch
+from fields.zeroing import zero_first
 
 PARAMS = ("mean", "quat", "log_scale", "opacity", "sh")
 STATS = ("grad2d_accum", "absgrad2d_accum", "grad2d_count", "max_radius2d")
@@ -33,12 +34,6 @@ def sh_count(degree: int) -> int:
     if degree not in (0, 1, 2, 3):
         raise ValueError(f"SH degree must be 0..3, got {degree}")
     return (degree + 1) ** 2
-
-
-@ti.kernel
-def _zero_first(f: ti.template(), n: ti.i32):
-    for i in range(n):
-        f[i] = ti.zero(f[i])
 
 
 class GaussianStore:
@@ -93,7 +88,7 @@ class GaussianStore:
     def clear_gradients(self):
         """Zero the parameters' gradients of the live Gaussians (the rest is never read)."""
         for f in self.params.values():
-            _zero_first(f.grad, self.count)
+            zero_first(f.grad, self.count)
 
     def __getattr__(self, name):
         # store.mean, store.quat, ... are the parameter fields
