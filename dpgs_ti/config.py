@@ -9,6 +9,7 @@ Sources are abbreviated: [paper] = ../shared/paper/DP-GS.tex; [method §x] / [re
 
 from __future__ import annotations
 
+import json
 import numbers
 from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 
@@ -430,6 +431,18 @@ def resolve(preset: str = "paper", overrides: dict | None = None) -> TrainConfig
         raise ValueError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     cfg = _apply(TrainConfig(), PRESETS[preset])
     return _apply(cfg, overrides or {})
+
+
+def parse_setting(text: str) -> tuple:
+    """A command line's "KEY=VALUE" -> (KEY, VALUE), the value read as JSON when it is JSON
+    (numbers, [616, 1064], true), else kept as a string ("+x-y-z")."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise ValueError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
 
 
 def dotted_overrides(settings, into: dict | None = None) -> dict:

@@ -55,6 +55,9 @@ def main():
     parser.add_argument("--gaussians", type=int, default=None, help="initial Gaussians (default per preset)")
     parser.add_argument("--scene-dir", default="out/bench_train", help="where the scene is generated once")
     parser.add_argument("--arch", default=None, help="auto|cpu|cuda|vulkan (default: DPGS_ARCH or auto)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
+                        help="a TrainConfig setting over the preset, as run_scene.py --set (e.g. "
+                             "raster.tile_cull=rect to time the previous tile lists); repeatable")
     parser.add_argument("--json", action="store_true", help="print only the JSON line")
     args = parser.parse_args()
     if args.runs < 1:
@@ -65,13 +68,16 @@ def main():
     settings = arch.init(arch=args.arch, dtype="f32")
     import taichi as ti
 
-    from dpgs_ti.config import resolve
+    from dpgs_ti.config import dotted_overrides, parse_setting, resolve
     from dpgs_ti.densify import densify_due
     from dpgs_ti.train import Trainer
     from scenes.load import load_scene
     from scenes.synthetic import make_scene
 
-    cfg = resolve(args.preset)
+    try:
+        cfg = resolve(args.preset, dotted_overrides([parse_setting(t) for t in args.settings]))
+    except ValueError as err:
+        parser.error(str(err))
     width, height = cfg.resolution
     root = Path(args.scene_dir) / f"{width}x{height}"
     folder = root / "textured_object"
@@ -116,7 +122,8 @@ def main():
     densified += densify_runs
     iteration = statistics.median(plain)
     report = dict(
-        preset=args.preset, width=width, height=height, arch=settings.arch, dtype=settings.dtype,
+        preset=args.preset, settings=dict(parse_setting(t) for t in args.settings), width=width, height=height,
+        arch=settings.arch, dtype=settings.dtype,
         gaussians=trainer.store.count, gaussians_initial=n, runs=len(plain),
         iteration_ms=1e3 * iteration, iteration_runs_ms=[1e3 * x for x in plain],
         iteration_profiled_ms=1e3 * statistics.median(profiled), stages=stages,

@@ -11,7 +11,6 @@ checkpoint.npz) go to --out (default out/run). Ctrl-C or SIGTERM saves a checkpo
 """
 
 import argparse
-import json
 import os
 import signal
 import sys
@@ -30,15 +29,13 @@ def parse_views(text):
 
 
 def parse_setting(text):
-    """"KEY=VALUE" -> (KEY, VALUE), the value read as JSON when it is JSON (numbers, [616, 1064],
-    true), else kept as a string ("+x-y-z")."""
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    """"KEY=VALUE" -> (KEY, VALUE) (dpgs_ti.config.parse_setting), as an argparse type."""
+    from dpgs_ti.config import parse_setting as parse
+
     try:
-        return key, json.loads(value)
-    except json.JSONDecodeError:
-        return key, value
+        return parse(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
 def parse_run(argv=None):
