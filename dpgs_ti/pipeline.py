@@ -410,7 +410,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     checkpoint = out_dir / "checkpoint.npz"
     opts = with_defaults(opts)
     shaping = run_settings(opts, cfg)  # every setting that shapes the outputs (arch settings are below)
-    preflight.check_options(opts.views, opts.resume, opts.overwrite, opts.resume_with_changes)
+    preflight.check_options(opts.views, opts.resume, opts.overwrite, opts.resume_with_changes, opts.init)
     preflight.check_output_folder(out_dir, opts.resume, opts.overwrite)
     resumed_changes = check_resume(opts, checkpoint, shaping) if opts.resume else None
     if opts.resume:  # the run is unfinished again until its new metrics.json is in place

@@ -22,8 +22,14 @@ RUN_OUTPUTS = ("config.json", "metrics.json", "mesh.ply", "gaussians.ply", "chec
                "previews", "patchmatch", "init", "normal_model")
 
 
-def check_options(views, resume: bool, overwrite: bool, resume_with_changes: bool):
-    """ValueError for view indices given twice and for flags that contradict each other."""
+def check_options(views, resume: bool, overwrite: bool, resume_with_changes: bool, init: str | None = None):
+    """ValueError for view indices given twice, an unknown initialisation and flags that
+    contradict each other."""
+    from scenes.init_points import INIT_CHOICES
+
+    known = (*INIT_CHOICES, "colmap-dense")
+    if init is not None and init not in known and not str(init).lower().endswith(".ply"):
+        raise ValueError(f"--init {init}: expected one of {', '.join(known)} or a .ply file")
     if views is not None:
         views = [int(v) for v in views]
         twice = sorted({v for v in views if views.count(v) > 1})

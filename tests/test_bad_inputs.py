@@ -97,6 +97,7 @@ def test_set_values_are_checked_against_the_setting_type(capsys, tmp_path):
 def test_duplicate_views_are_refused_by_name(scene_dir, tmp_path, capsys, no_work):
     assert_refused([scene_dir, "--views", "22,22,28"], capsys, tmp_path / "o1", "view 22 given more than once")
     assert_refused([scene_dir, "--views", "22,22"], capsys, tmp_path / "o2", "22,22")
+    assert_refused([scene_dir, "--init", "cloud.txt"], capsys, tmp_path / "o3", "--init cloud.txt: expected one of")
 
 
 def test_output_folder_that_is_a_file_or_unwritable(scene_dir, tmp_path, capsys, no_work):
@@ -333,6 +334,7 @@ def test_runner_resumes_143_reruns_stale_results_and_checks_the_settings_hash(tm
     monkeypatch.setattr(runner, "_call", lambda a, l, t: fake_call(a, l, t, "finished"))
     assert runner.execute_run(run)["status"] == "finished" and "--resume" in calls[-1]
     assert runner.run_state(run.folder, run.command) == "finished"
+    assert runner.command_settings_hash(run.command + ("--overwrite",)) == runner.command_settings_hash(run.command)
     assert runner.execute_run(run)["skipped"] and len(calls) == 2
     other = build_plan(tmp_path / "out", "small", [str(scene)], [0], methods=["full"], extra=("--iters", "5"))
     assert runner.run_state(run.folder, other.runs[0].command) == "stale"  # the result of other settings

@@ -5,8 +5,10 @@ Few Trainers are built on purpose: each new set of fields compiles every kernel 
 """
 
 import dataclasses
+import importlib.util
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -98,31 +100,10 @@ def test_metrics_carry_the_settings_hash_of_the_same_command(finished_run, tiny_
     assert saved["provenance"]["settings_hash"] == command_settings_hash(command)
     assert metrics_match(out, command) and not metrics_match(out, command + ["--no-ds"])
     assert saved["settings"]["run"]["init"] == str(init_path) and saved["settings"]["train"]["iterations"] == ITERATIONS
-    assert saved["provenance"]["packages"]["taichi"] == taichi.__version__
+    assert saved["provenance"]["packages"]["taichi"] == ".".join(map(str, taichi.__version__))
     commit = saved["provenance"]["git"]["commit"]
     assert commit is None or len(commit) == 40
     assert not list(out.glob(".metrics.json-*"))  # the atomic write left no temporary file
-
-
-def test_remesh_of_a_run_without_evaluation_prints_the_new_figures(finished_run, tmp_path, capsys, monkeypatch):
-    import importlib.util
-    from pathlib import Path
-
-    out, _ = finished_run
-    run = tmp_path / "run"
-    shutil.copytree(out, run)
-    metrics = json.loads((run / "metrics.json").read_text())
-    metrics["evaluation"] = None  # as a run without ground truth (or with it given only to remesh) records it
-    (run / "metrics.json").write_text(json.dumps(metrics))
-    tool_path = Path(__file__).parents[1] / "tools" / "remesh_run.py"
-    spec = importlib.util.spec_from_file_location("remesh_run_cli", tool_path)
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
-    monkeypatch.setenv("DPGS_DTYPE", "f64")
-    assert tool.main([str(run), "--set", "min_component_faces=1"]) == 0
-    printed = capsys.readouterr().out
-    after = json.loads((run / "metrics.json").read_text())["evaluation"]
-    assert f"overall {after['overall']:.3f} mm" in printed and "->" not in printed, printed
 
 
 @pytest.fixture(scope="module")
@@ -279,6 +260,19 @@ def test_remesh_reproduces_the_run_then_changes_only_the_mesh(finished_run, tmp_
     assert largest["config"]["tsdf"]["keep_components"] == 1
     assert json.loads((run / "metrics.json").read_text())["remeshed"]["changes"] == {"keep_components": 1,
                                                                                     "min_component_faces": 1}
+    # a run whose metrics.json has no evaluation (no ground truth, or GT given only to remesh): new figures only
+    metrics = json.loads((run / "metrics.json").read_text())
+    metrics["evaluation"] = None
+    metrics.pop("remeshed")
+    (run / "metrics.json").write_text(json.dumps(metrics))
+    again = remesh_run(run, {}, cache=cache)
+    tool_path = Path(__file__).parents[1] / "tools" / "remesh_run.py"
+    spec = importlib.util.spec_from_file_location("remesh_run_cli", tool_path)
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    assert tool.summary(again) == (f"{again['mesh']['faces']} faces: overall {again['evaluation']['overall']:.3f} mm "
+                                   f"(accuracy {again['evaluation']['accuracy']:.3f}, completeness "
+                                   f"{again['evaluation']['completeness']:.3f})")
     (run / "checkpoint.npz").unlink()
     with pytest.raises(FileNotFoundError, match="checkpoint.npz"):
         remesh_run(run, {}, cache=cache)

@@ -43,13 +43,19 @@ def main(argv=None):
             print(f"{run}: error: {err}", file=sys.stderr)
             failed += 1
             continue
-        before = metrics["remeshed"]["previous"]["evaluation"]  # None: the run had no evaluation
-        after = metrics["evaluation"]  # None: no ground truth for this scene
-        was = "" if before is None else f"{before['overall']:.3f} -> "
-        figures = "" if after is None else (f": overall {was}{after['overall']:.3f} mm "
-                                            f"(accuracy {after['accuracy']:.3f}, completeness {after['completeness']:.3f})")
-        print(f"{run}: {metrics['mesh']['faces']} faces{figures} [{time.perf_counter() - start:.1f} s]")
+        print(f"{run}: {summary(metrics)} [{time.perf_counter() - start:.1f} s]")
     return 1 if failed else 0
+
+
+def summary(metrics: dict) -> str:
+    """The new mesh's faces and figures (before -> after when the run had an evaluation; none
+    without ground truth)."""
+    before = metrics["remeshed"]["previous"]["evaluation"]  # None: the run had no evaluation
+    after = metrics["evaluation"]  # None: no ground truth for this scene
+    was = "" if before is None else f"{before['overall']:.3f} -> "
+    figures = "" if after is None else (f": overall {was}{after['overall']:.3f} mm "
+                                        f"(accuracy {after['accuracy']:.3f}, completeness {after['completeness']:.3f})")
+    return f"{metrics['mesh']['faces']} faces{figures}"
 
 
 if __name__ == "__main__":
