@@ -80,12 +80,12 @@ def command_settings_hash(command) -> str | None:
 
 
 def metrics_match(folder: Path, command) -> bool:
-    """Whether folder's metrics.json is complete and comes from ``command``'s settings."""
+    """Whether folder's metrics.json reads and (given ``command``) comes from the command's settings."""
     try:
-        recorded = json.loads((folder / METRICS).read_text())["provenance"]["settings_hash"]
+        metrics = json.loads((folder / METRICS).read_text())
+        return command is None or metrics["provenance"]["settings_hash"] == command_settings_hash(command)
     except (OSError, ValueError, KeyError, TypeError):
         return False
-    return command is None or recorded == command_settings_hash(command)
 
 
 def run_state(folder: Path, command=None) -> str:
