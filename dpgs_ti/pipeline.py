@@ -595,10 +595,12 @@ def write_run_report(out_dir: Path, metrics: dict) -> Path:
     """report.html, with the error map (error_map.png) drawn first when the run has a DTU evaluation."""
     from dpgs_ti.report import write_report
 
-    if metrics["evaluation"]:
+    evaluation = metrics["evaluation"]
+    if evaluation and evaluation.get("kind") != "tnt" and evaluation.get("overall") is not None:
         from dpgs_ti.benchmark.plots import error_map
 
-        error_map(out_dir, out_dir / "error_map.png", title=f"{Path(metrics['scene']).name}, views {metrics['views']}")
+        error_map(out_dir, out_dir / "error_map.png", title=f"{Path(metrics['scene']).name}, views {metrics['views']}",
+                  metrics=metrics)
     path = write_report(out_dir, metrics)
     _log(f"report: {path}")
     return path

@@ -67,7 +67,11 @@ def metrics_rows(metrics: dict) -> list[tuple[str, str]]:
                                                   "not in the DTU layout)")]
     rows += [("median relative depth error, start → end", f"{_number(depth.get('start'), 4)} → "
                                                           f"{_number(depth.get('final'), 4)}")]
-    if ev:
+    if ev and ev.get("kind") == "tnt":
+        rows += [(f"Tanks and Temples {ev.get('scene')} at tau {ev.get('tau')} ({ev.get('tau_source')}): "
+                  f"precision / recall / F-score", f"{_number(ev.get('precision'), 4)} / {_number(ev.get('recall'), 4)}"
+                                                     f" / {_number(ev.get('fscore'), 4)}")]
+    elif ev:
         rows += [(f"DTU Chamfer ({ev.get('protocol')} culling): accuracy / completeness / overall",
                   f"{_number(ev.get('accuracy'))} / {_number(ev.get('completeness'))} / "
                   f"{_number(ev.get('overall'))} mm")]

@@ -47,11 +47,12 @@ def chamfer_bars(results, scene: str, path: Path):
     return path
 
 
-def error_map(run_folder: Path, path: Path, title: str | None = None) -> dict:
+def error_map(run_folder: Path, path: Path, title: str | None = None, metrics: dict | None = None) -> dict:
     """Re-evaluate a finished run's mesh.ply exactly as run_scene did (its views, training
     resolution, culling protocol and evaluation settings) and draw a top-down map: evaluated mesh
     samples coloured by their distance to the ground truth, ground-truth points by their distance to
     the samples. title: the figure's first words (default: the run folder's last three parts).
+    metrics: the run's metrics (default: its metrics.json; run_scene passes them before writing it).
     Returns the recomputed {"accuracy", "completeness", "overall"} (mm)."""
     import trimesh
 
@@ -59,7 +60,8 @@ def error_map(run_folder: Path, path: Path, title: str | None = None) -> dict:
     from dpgs_ti.pipeline import evaluate_mesh, load_run_config, load_training_views
 
     run_folder = Path(run_folder)
-    metrics = json.loads((run_folder / "metrics.json").read_text())
+    if metrics is None:
+        metrics = json.loads((run_folder / "metrics.json").read_text())
     ev = metrics.get("evaluation")
     if not ev:
         raise ValueError(f"{run_folder}: the run has no DTU evaluation to map")
