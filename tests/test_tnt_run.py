@@ -58,6 +58,7 @@ def test_run_scene_writes_the_f_score_that_eval_scene_reproduces(tnt_scene, tnt_
     assert ev["kind"] == "tnt" and ev["scene"] == "Statue360" and ev["tau"] == SCENE_TAU
     assert ev["tau_source"] == "scene.json" and "RANSAC" in ev["alignment"] and len(ev["transformation"]) == 4
     assert 0.0 < ev["fscore"] < 1.0  # a real, imperfect reconstruction, not a degenerate 0 or 1
+    assert 0.0 < ev["trajectory_only"]["fscore"] < 1.0 and abs(ev["icp_scale"] - 1.0) < 0.1  # ICP refined, no collapse
     assert ev["fscore"] == pytest.approx(2 * ev["precision"] * ev["recall"] / (ev["precision"] + ev["recall"]))
     # the same number from the toolbox functions called directly on mesh.ply (independent of the plumbing)
     gt = load_tnt_gt(tnt_scene, "Statue360")
@@ -66,10 +67,7 @@ def test_run_scene_writes_the_f_score_that_eval_scene_reproduces(tnt_scene, tnt_
                           trajectory_gt=gt["trajectory"], gt_trans=gt["trans"])
     assert direct["fscore"] == ev["fscore"]
     # eval_scene without --tnt-scene or --tau: the name and tau come from the scene folder
-    eval_scene = load_tool("eval_scene")
-    monkeypatch.setattr(sys, "argv", ["eval_scene.py", "--mesh", str(run / "mesh.ply"), "--tnt-gt", str(tnt_scene),
-                                      "--json"])
-    eval_scene.main()
+    eval_scene = run_eval_scene(monkeypatch, "--mesh", run / "mesh.ply", "--tnt-gt", tnt_scene, "--json")
     again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("precision", "recall", "fscore"):
         assert again[key] == round(ev[key], 6), key  # --json rounds to 6 decimals
@@ -78,6 +76,19 @@ def test_run_scene_writes_the_f_score_that_eval_scene_reproduces(tnt_scene, tnt_
     unrounded = eval_scene.run_tnt(args, eval_scene.load_mesh(str(run / "mesh.ply")))
     assert (unrounded["precision"], unrounded["recall"], unrounded["fscore"]) == \
         (ev["precision"], ev["recall"], ev["fscore"])
+
+
+def run_eval_scene(monkeypatch, *args):
+    """tools/eval_scene.py's main() in this process (Taichi already runs here: its settings, via the
+    environment that arch.init reads), as the command line would run it."""
+    from dpgs_ti import arch
+
+    monkeypatch.setenv(arch.ARCH_ENV, arch.settings().arch)
+    monkeypatch.setenv(arch.DTYPE_ENV, arch.settings().dtype)
+    monkeypatch.setattr(sys, "argv", ["eval_scene.py", *map(str, args)])
+    eval_scene = load_tool("eval_scene")
+    eval_scene.main()
+    return eval_scene
 
 
 def load_tool(name):
@@ -111,10 +122,8 @@ def test_eval_scene_without_a_tau_is_an_error_line_naming_the_three_ways(tnt_sce
         shutil.copy(tnt_scene / f"Statue360{suffix}", gt / f"Unknown{suffix}")
     mesh = tmp_path / "mesh.ply"
     trimesh.creation.box().export(mesh)
-    eval_scene = load_tool("eval_scene")
-    monkeypatch.setattr(sys, "argv", ["eval_scene.py", "--mesh", str(mesh), "--tnt-gt", str(gt)])
     with pytest.raises(SystemExit) as stop:
-        eval_scene.main()
+        run_eval_scene(monkeypatch, "--mesh", mesh, "--tnt-gt", gt)
     message = str(stop.value.code)
     assert message.startswith("error: no Tanks and Temples tau for scene 'Unknown'")
     for way in ("--tau", "table", "scene.json"):

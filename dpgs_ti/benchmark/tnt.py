@@ -111,7 +111,8 @@ def tnt_record(run: Run, outcome: dict, out: Path) -> dict:
         timings = m.get("timings") or {}
         cfg = m.get("config") or {}
         init = m.get("init") or {}
-        record.update({key: ev.get(key) for key in ("fscore", "precision", "recall", "tau", "tau_source")})
+        record.update({key: ev.get(key) for key in ("fscore", "precision", "recall", "tau", "tau_source", "icp_scale")})
+        record["fscore_trajectory_only"] = (ev.get("trajectory_only") or {}).get("fscore")
         record.update({"run_s": sum(v for v in timings.values() if isinstance(v, (int, float))),
                        "train_s": timings.get("train_s"), "iterations": m.get("iterations"),
                        "iterations_per_second": m.get("iterations_per_second"), "gaussians": m.get("gaussians"),
@@ -165,7 +166,17 @@ def tnt_markdown(plan: Plan, records: list, wall_s: float | None = None) -> str:
                                                                for n in views])
     lines += _table(header, rows)
     lines += ["Cells: mean over scenes, ± std over seeds when there are several.", "",
-              "## Precision / recall / F-score per scene", ""]
+              "## Alignment check", "",
+              "F-score with the camera-centre similarity alone (before the toolbox's scaled ICP) and the scale ICP "
+              "applied on top of it: a scale far from 1 means ICP shrank or grew a poor reconstruction onto the "
+              "ground truth instead of refining it, and the F-score above is then not a measure of the surface.", ""]
+    rows = [[r["scene"], f"`{r['method']}`", r["views"], r["seed"],
+             f"{r['fscore']:.4f}" if r.get("fscore") is not None else "—",
+             f"{r['fscore_trajectory_only']:.4f}" if r.get("fscore_trajectory_only") is not None else "—",
+             f"{r['icp_scale']:.4f}" if r.get("icp_scale") is not None else "—"] for r in finished]
+    lines += _table(["scene", "method", "views", "seed", "F (toolbox alignment)", "F (trajectory only)", "ICP scale"],
+                    rows)
+    lines += ["## Precision / recall / F-score per scene", ""]
     rows = []
     for scene in scenes:
         for b in bases:

@@ -171,10 +171,15 @@ def _crop(points, crop: CropVolume | None):
 
 
 def align(pred: np.ndarray, gt: np.ndarray, tau: float, crop: CropVolume | None = None,
-          cam_pred: np.ndarray | None = None, cam_gt: np.ndarray | None = None, cfg: TNTConfig = TNTConfig()) -> np.ndarray:
+          cam_pred: np.ndarray | None = None, cam_gt: np.ndarray | None = None, cfg: TNTConfig = TNTConfig(),
+          init: np.ndarray | None = None) -> np.ndarray:
     """The toolbox's alignment of the prediction to the GT: RANSAC similarity on the camera centres
-    (cam_pred[i] <-> cam_gt[i], GT centres already in the GT frame), then the three ICP stages."""
-    T = np.eye(4) if cam_pred is None else ransac_similarity(cam_pred, cam_gt, cfg)
+    (cam_pred[i] <-> cam_gt[i], GT centres already in the GT frame), or ``init`` when given, then the
+    three ICP stages."""
+    if init is not None:
+        T = np.asarray(init, dtype=np.float64)
+    else:
+        T = np.eye(4) if cam_pred is None else ransac_similarity(cam_pred, cam_gt, cfg)
     gt_cropped = _crop(gt, crop)
     for voxel_over_tau, distance_over_tau, iterations in cfg.icp_stages:
         src = _crop(apply(T, pred), crop)
@@ -227,21 +232,31 @@ def evaluate_tnt(mesh_or_points, gt_points: np.ndarray, scene: str | None = None
     trajectory_pred / trajectory_gt: (K, 4, 4) camera-to-world poses (one-to-one), the GT one in the
     COLMAP frame that gt_trans (4x4) maps to the GT frame. Without trajectories the alignment starts
     from the identity. align_to_gt=False scores the prediction as given.
-    Returns {"precision", "recall", "fscore", "tau", "transformation" (4x4 list), point counts}.
+    Returns {"precision", "recall", "fscore", "tau", "transformation" (4x4 list), point counts}, and
+    with the alignment "trajectory_only" (precision, recall, fscore at the camera-centre similarity
+    alone, before ICP) and "icp_scale" (the scale ICP applied on top of it: far from 1 means ICP
+    shrank or grew the prediction, e.g. onto a poor reconstruction, rather than refining it).
     """
     tau = cfg.tau_of(scene) if tau is None else float(tau)
     pred = mesh_points(mesh_or_points) if isinstance(mesh_or_points, trimesh.Trimesh) else np.asarray(mesh_or_points, float)
-    T = np.eye(4)
+    T = T_trajectory = np.eye(4)
     if align_to_gt:
-        cam_pred = cam_gt = None
         if trajectory_pred is not None:
             if trajectory_gt is None or len(trajectory_gt) != len(trajectory_pred):
                 raise ValueError("evaluate_tnt: trajectory_gt must give one pose per predicted pose")
             cam_pred = np.asarray(trajectory_pred)[:, :3, 3]
             cam_gt = apply(np.asarray(gt_trans), np.asarray(trajectory_gt)[:, :3, 3])
-        T = align(pred, gt_points, tau, crop, cam_pred, cam_gt, cfg)
+            T_trajectory = ransac_similarity(cam_pred, cam_gt, cfg)
+        T = align(pred, gt_points, tau, crop, cfg=cfg, init=T_trajectory)
     result = fscore(pred, gt_points, tau, T, crop)
     metrics = {k: v for k, v in result.items() if not k.startswith("_")}
+    if align_to_gt:
+        try:
+            before = fscore(pred, gt_points, tau, T_trajectory, crop)
+            metrics["trajectory_only"] = {k: before[k] for k in ("precision", "recall", "fscore")}
+        except ValueError as err:  # nothing inside the crop before ICP: say so instead of a number
+            metrics["trajectory_only"] = {"error": str(err)}
+        metrics["icp_scale"] = float(np.cbrt(np.linalg.det(T[:3, :3]) / np.linalg.det(T_trajectory[:3, :3])))
     metrics.update({"scene": scene, "transformation": T.tolist()})
     return metrics
 
