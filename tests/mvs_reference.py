@@ -231,7 +231,7 @@ def edge_smoothing_loss(depth, prior, camera: Camera, pair_i, pair_j, valid):
 
 def normal_prior_loss(normal, alpha, prior, min_alpha):
     length = np.linalg.norm(normal, axis=-1)
-    ok = (alpha > min_alpha) & (length > 1e-10)
+    ok = (alpha > min_alpha) & (length > 1e-10) & (np.linalg.norm(prior, axis=-1) > 0.5)  # zero prior: none
     diff = normal[ok] / length[ok, None] - prior[ok]
     return np.abs(diff).sum() / (3 * max(ok.sum(), 1))
 

@@ -176,3 +176,40 @@ def test_normal_prior_loss_value_and_gradient(rough_sphere, loss):
         assert (grad[alpha <= cfg.normal_min_alpha] == 0).all()
     finally:
         fill_frame(scene.frame, 0, dict(r0, depth=rough_sphere[3]))
+
+
+def test_normal_prior_loss_skips_pixels_without_a_prior(rough_sphere, loss):
+    """A pixel whose prior is the zero vector ("no prior", e.g. zero prior confidence) carries no
+    L_normal: neither in the sum nor in the normaliser, and it receives no gradient."""
+    scene, _, prior, _ = rough_sphere
+    r0 = scene.renders[0]
+    rng = np.random.default_rng(5)
+    rendered = (r0["normal"] + 0.1 * rng.standard_normal(r0["normal"].shape)) * r0["alpha"][..., None]
+    fill_frame(scene.frame, 0, dict(r0, normal=rendered))
+    holed = prior.copy()
+    hole = np.zeros(prior.shape[:2], bool)
+    hole[:, : WIDTH // 2] = True  # half the sphere has no prior
+    holed[hole] = 0.0
+    priors = ViewPriors([grey_image(r0)], [holed])
+    cfg = GeometryLossConfig()
+    l_normal = NormalPriorLoss(cfg.normal_min_alpha)
+    try:
+        supported = r0["alpha"] > cfg.normal_min_alpha
+        assert (hole & supported).sum() > 100 and (~hole & supported).sum() > 100
+        # float64 twin restricted by hand to the pixels that have a prior
+        length = np.linalg.norm(rendered, axis=-1)
+        keep = supported & ~hole & (length > 1e-10)
+        twin = np.abs(rendered[keep] / length[keep, None] - holed[keep]).sum() / (3 * keep.sum())
+        # counting the hole (penalising |N/|N| - 0| = 1-norm of a unit vector) would give a larger value
+        unmasked = keep | (supported & hole & (length > 1e-10))
+        wrong = np.abs(rendered[unmasked] / length[unmasked, None] - holed[unmasked]).sum() / (3 * unmasked.sum())
+        assert wrong > twin + 0.05
+        loss[None] = 0.0
+        with ti.ad.Tape(loss=loss):
+            l_normal.add(scene.frame, priors, scene.cams[0], 0, loss, 1.0)
+        assert abs(loss[None] - twin) < 1e-12
+        grad = scene.frame.normal.grad.to_numpy()[0]
+        assert (grad[hole] == 0).all()
+        assert np.abs(grad[keep]).sum(axis=-1).min() > 0
+    finally:
+        fill_frame(scene.frame, 0, dict(r0, depth=rough_sphere[3]))

@@ -59,17 +59,18 @@ def add_edge_smoothing_loss(frame, edges: AbnormalEdges, priors: ViewPriors, cam
 
 
 @ti.func
-def _normal_is_supported(normal: ti.template(), alpha: ti.template(), s: ti.i32, y: ti.i32, x: ti.i32,
-                         min_alpha) -> bool:
-    return (alpha[s, y, x] > min_alpha) & (normal[s, y, x].norm_sqr() > 1e-20)
+def _normal_is_supported(normal: ti.template(), alpha: ti.template(), s: ti.i32, prior: ti.template(),
+                         view: ti.i32, y: ti.i32, x: ti.i32, min_alpha) -> bool:
+    # a zero prior vector means "no prior here" (ViewPriors): such a pixel carries no L_normal
+    return (alpha[s, y, x] > min_alpha) & (normal[s, y, x].norm_sqr() > 1e-20) & (prior[view, y, x].norm_sqr() > 0.25)
 
 
 @ti.ad.no_grad
 @ti.kernel
-def _count_supported(normal: ti.template(), alpha: ti.template(), rs: ti.i32, height: ti.i32, width: ti.i32,
-                     min_alpha: float, count: ti.template()):
+def _count_supported(normal: ti.template(), alpha: ti.template(), rs: ti.i32, prior: ti.template(), view: ti.i32,
+                     height: ti.i32, width: ti.i32, min_alpha: float, count: ti.template()):
     for y, x in ti.ndrange(height, width):
-        count[None] += ti.cast(_normal_is_supported(normal, alpha, rs, y, x, min_alpha), ti.i32)
+        count[None] += ti.cast(_normal_is_supported(normal, alpha, rs, prior, view, y, x, min_alpha), ti.i32)
 
 
 @ti.kernel
@@ -77,15 +78,15 @@ def _normal_prior_l1(normal: ti.template(), alpha: ti.template(), rs: ti.i32, pr
                      height: ti.i32, width: ti.i32, min_alpha: float, count: ti.template(), weight: float,
                      loss: ti.template()):
     for y, x in ti.ndrange(height, width):
-        if _normal_is_supported(normal, alpha, rs, y, x, min_alpha):
+        if _normal_is_supported(normal, alpha, rs, prior, view, y, x, min_alpha):
             n = normal[rs, y, x]
             diff = n / n.norm() - prior[view, y, x]
             loss[None] += weight * (ti.abs(diff[0]) + ti.abs(diff[1]) + ti.abs(diff[2])) / (3 * ti.max(count[None], 1))
 
 
 class NormalPriorLoss:
-    """loss += weight * L_normal, L_normal = mean over pixels with alpha > min_alpha and over the
-    3 channels of |N/|N| - n_prior|, N = frame.normal[ref_slot] (camera frame); gradient into
+    """loss += weight * L_normal, L_normal = mean over pixels with alpha > min_alpha and a prior (a
+    zero prior vector marks a pixel without one) and over the 3 channels of |N/|N| - n_prior|, N = frame.normal[ref_slot] (camera frame); gradient into
     frame.normal.grad. Owns the 0-D pixel counter; ``add`` runs inside the Tape after the render."""
 
     def __init__(self, min_alpha: float):
@@ -97,6 +98,6 @@ class NormalPriorLoss:
         check_view("L_normal", camera, view, priors, frame, ref_slot)
         h, w = camera.height, camera.width
         self.count[None] = 0
-        _count_supported(frame.normal, frame.alpha, ref_slot, h, w, self.min_alpha, self.count)
+        _count_supported(frame.normal, frame.alpha, ref_slot, priors.normal, view, h, w, self.min_alpha, self.count)
         _normal_prior_l1(frame.normal, frame.alpha, ref_slot, priors.normal, view, h, w, self.min_alpha, self.count,
                          weight, loss)
