@@ -143,6 +143,9 @@ class ConfidenceConfig:
 
     tau: float = 0.6  # mask M = [C > tau] [paper, Implementation Details]
     max_reprojection_px: float = 1.0  # C_geo = exp(-e) for e <= 1 px, else 0 [paper eq. C_geo; method §2.5]
+    # Training pixels per pixel of e (here and in PGSR's L_geo): 1 = e in training pixels, as
+    # published; the resolution rule (PixelRuleConfig) sets it so that e counts reference pixels.
+    error_unit_px: float = 1.0
     min_source_depth: float = 1e-6  # z <= this: behind a camera, reprojection invalid (our choice; PGSR 0.1) [method §2.5]
     patch_radius: int = 3  # 7x7 NCC patch (PGSR multi_view_patch_size = 3) [method §2.6]
     # C_pho = clamp(signed NCC, 0, 1): anti-correlated patches count as 0 (PGSR's NCC^2 would call
@@ -161,6 +164,11 @@ class PropagationConfig:
     # ~3 deg of the plane) makes d_i = d_j (n.r_j)/(n.r_i) unstable, so that proposal is rejected.
     grazing_cos: float = 0.05  # [method §4.3: "reject grazing, |n.r| tiny"; IronDepth clamps 1e-8]
     normal_agreement_cos: float = 0.9  # neighbour j proposes only if n_i . n_j >= 0.9 (~26 deg) [method §4.3]
+    # The anchors' own targets [method §4.3 A]: "keep" = an anchor keeps its rendered depth (its L_dp
+    # term is 0, it still counts in the normaliser); "reaverage" = every pixel, anchors included, is
+    # re-estimated from its masked neighbours each iteration (the paper's d_i^{t+1} <- sum_j d_j^t
+    # read literally; an anchor without an accepted proposal keeps its depth).
+    anchors: str = "keep"
 
 
 @dataclass(frozen=True)
@@ -198,12 +206,19 @@ class GeometryLossConfig:
     lambda_ncc: float = 0.15  # multi_view_ncc_weight [method §2.6]
     geo_max_error_px: float = 1.0  # L_geo pixels valid where e < 1 px (multi_view_pixel_noise_th) [method §2.5]
     ncc_max_cost: float = 0.9  # L_ncc pixels valid where clamp(1 - NCC^2, 0, 2) < 0.9 (lncc mask) [method §2.6]
+    # Alpha masks (named deviations, off = as published): L_dp and PGSR's L_geo / L_ncc only where
+    # the reference's accumulated alpha exceeds this. The unbiased depth D = Dist / -(N . r) blends
+    # N and Dist with the same weights, so D is finite at faint pixels but dD/dN and dD/dDist grow
+    # as 1/alpha there: without a mask a few faint pixels dominate the depth gradients.
+    dp_min_alpha: float = 0.0
+    pgsr_min_alpha: float = 0.0
 
 
 # ---- training building blocks: colour losses, Adam, densification, presets (issue 5) ------------
 # An iteration-valued setting (a start iteration, a window end, an interval, a decay length) is
 # declared with iteration_valued(...); scale_iterations rescales every such setting of a nested config,
-# so that a shorter run keeps every schedule. Per-iteration rates (the opacity decay) are not rescaled.
+# so that a shorter run keeps every schedule. Per-iteration rates (the opacity decay) are not rescaled
+# (the reduced presets' policy for short runs is SHORT_RUN, near PRESETS).
 
 
 def iteration_valued(default: int):
@@ -288,9 +303,44 @@ class DensifyConfig:
     max_world_scale: float = 0.1  # times the extent
     opacity_decay: bool = True  # ablation switch (paper Table 4, "O.D.") [paper §4]
     # opacity *= 0.995 every iteration [method §3]. A rate, not a schedule: it is kept as published
-    # when a preset shortens the run (its half-life, 138 iterations, fits a 2000-iteration run).
+    # when a preset shortens the run (its half-life is 138 iterations at any length); the reduced
+    # presets end the decay earlier instead (SHORT_RUN).
     opacity_decay_factor: float = 0.995
     opacity_decay_from_iter: int = iteration_valued(500)  # every iteration with it > 500 [method §3]
+    opacity_decay_until_iter: int = iteration_valued(10_000)  # to the end of the run [method §3]; see SHORT_RUN
+    # percent_dense: PGSR's 0.001 above; 3DGS and Binocular3DGS use 0.01 [method §2.8, §3] (a setting
+    # for the dev suite). Floaters: also prune, at every densification step, the Gaussians that no
+    # training view can see (centre behind every camera, or the 3-sigma disc outside every image);
+    # a 360-degree scene keeps everything some view sees (our rule; 3DGS-family methods prune by
+    # opacity and size only, PGSR's multi-view trim by the number of views observing [method §2.7]).
+    prune_unseen: bool = False
+    unseen_sigmas: float = 3.0  # the renderer's radius_sigmas
+
+
+@dataclass(frozen=True)
+class PixelRuleConfig:
+    """How pixel- and voxel-denominated constants follow the training cameras (dpgs_ti/resolution.py).
+
+    "none": every constant is used as written: in training pixels and unit-sphere units, where the
+    paper and PGSR set them (DTU at 800x600) -- the ``paper`` preset. "focal": the pixel constants
+    are read as pixels of the reference camera (DTU's, fx = 1446 px at 800x600) and converted with
+    s = fx / reference_focal_px, so that each keeps its angular size, i.e. its size in mm at the
+    object's depth; the TSDF lengths are read as lengths at the reference pixel footprint and scale
+    with the run's footprint (object depth / fx). The table of what scales how is in resolution.py.
+    """
+
+    rule: str = "none"  # "none" | "focal"
+    reference_focal_px: float = 1446.0  # DTU fx at 800x600: 2892 at 1600x1200 / 2 (MVSNet cams) [eval §1.2]
+    # Unit-sphere size of one reference pixel at the object's depth: the small-overlap views of the
+    # DTU-like rig at 800x600 (textured_object: camera-centre distances 3.89-4.24 units / 1446 px).
+    # PGSR's TSDF voxel 0.002 / sdf_trunc 0.008 [eval §4.1] are 0.74 / 3.0 of these footprints.
+    reference_footprint: float = 0.0027
+    # The TSDF truncation as a multiple of PGSR's 4 voxels, for the disagreement between views'
+    # depths, which exceeds one footprint on a short run (chosen on the dev suite, docs/benchmark/small).
+    trunc_factor: float = 1.0
+    # Set by dpgs_ti.resolution.apply_pixel_rule (None until then): the conversion it applied.
+    pixel_scale: float | None = None
+    footprint: float | None = None
 
 
 @dataclass(frozen=True)
@@ -319,6 +369,7 @@ class TrainConfig:
     confidence: ConfidenceConfig = field(default_factory=ConfidenceConfig)
     propagation: PropagationConfig = field(default_factory=PropagationConfig)
     edges: EdgeConfig = field(default_factory=EdgeConfig)
+    pixel_rule: PixelRuleConfig = field(default_factory=PixelRuleConfig)
     # the mesh and its evaluation (classes defined further down this file)
     tsdf: "TSDFConfig" = field(default_factory=lambda: TSDFConfig())
     cull: "CullConfig" = field(default_factory=lambda: CullConfig())
@@ -327,23 +378,48 @@ class TrainConfig:
     preview_interval: int = iteration_valued(0)  # >0: also write previews every so many iterations
 
 
+# The short-run policy of the reduced presets, stated once, as fractions of the run (our choices):
+# * densification (clone / split / prune) and opacity decay end at half the run, 3DGS's and PGSR's
+#   densify_until_iter ratio (15000 of 30000) [method §2.8]: at 0.995 per iteration the opacity
+#   cap under decay is the same at any length, but its cleaning needs the iterations (0.995^900 =
+#   0.011 takes an unsupported Gaussian from 0.1 below the 0.005 prune), so a short run decays as
+#   long as it can afford and then lets the kept Gaussians settle to full opacity with L_dp on;
+# * the position learning rate keeps the total travel of the published 10K schedule: init and
+#   final x 10000 / iterations (PGSR's log-linear decay still ends at the last iteration);
+# * pixel- and voxel-denominated settings follow the resolution rule (PixelRuleConfig "focal").
+SHORT_RUN = {"densify_end": 0.5, "decay_end": 0.5, "position_lr_iterations": 10_000}
+
+
+def short_run(iterations: int, resolution: tuple) -> dict:
+    """The override mapping of a reduced preset: ``iterations`` at ``resolution`` under SHORT_RUN."""
+    lr = OptimConfig()
+    travel = SHORT_RUN["position_lr_iterations"] / iterations
+    return {"iterations": iterations, "resolution": resolution,
+            "densify": {"until_iter": int(round(SHORT_RUN["densify_end"] * iterations)),
+                        "opacity_decay_until_iter": int(round(SHORT_RUN["decay_end"] * iterations))},
+            "optim": {"position_lr_init": lr.position_lr_init * travel,
+                      "position_lr_final": lr.position_lr_final * travel},
+            "pixel_rule": {"rule": "focal"}}
+
+
 # Presets are override mappings for TrainConfig. A mapping that sets "iterations" first rescales
 # every iteration-valued setting to the new length (scale_iterations), then applies the rest.
 PRESETS = {
     # DP-GS as published: 10K iterations at 800x600 on DTU [paper; method §1.2, §4.7].
     "paper": {"iterations": 10_000, "resolution": (800, 600)},
-    # The same method for a 2-core CPU: 400x300, 2000 iterations, every schedule scaled by 1/5.
-    "quick": {"iterations": 2000, "resolution": (400, 300)},
+    # The same method for a 2-core CPU: 400x300, 2000 iterations, schedules scaled and SHORT_RUN.
+    "quick": short_run(2000, (400, 300)),
     # The benchmark suite's CPU setting (tools/benchmark.py): its dozens of runs do not fit a 2-core
-    # CPU at the quick preset, so a quarter of the pixels and half the iterations, schedules scaled.
-    "small": {"iterations": 1000, "resolution": (200, 150)},
+    # CPU at the quick preset, so a quarter of the pixels and half the iterations, as quick.
+    "small": short_run(1000, (200, 150)),
 }
 
 
 def scale_iterations(cfg, new_iterations: int, old_iterations: int | None = None):
     """``cfg`` (a nested config holding ``iterations`` unless ``old_iterations`` is given) with every
-    iteration-valued setting multiplied by new/old (rounded; intervals stay >= 1) and every
-    per-iteration rate r replaced by r ** (old/new)."""
+    iteration-valued setting multiplied by new/old (rounded; intervals stay >= 1). Per-iteration
+    rates (the opacity decay factor) and learning rates are kept as they are: what a short run
+    changes beyond that is SHORT_RUN's policy, applied by the presets."""
     old = cfg.iterations if old_iterations is None else old_iterations
     if new_iterations <= 0 or old <= 0:
         raise ValueError(f"iteration counts must be positive, got {old} -> {new_iterations}")

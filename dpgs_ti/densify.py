@@ -40,8 +40,25 @@ def densify_due(iteration: int, cfg: DensifyConfig) -> bool:
 
 
 def decay_due(iteration: int, cfg: DensifyConfig) -> bool:
-    """Whether ``decay_opacity`` runs at ``iteration`` (Binocular3DGS: it > from_iter, before the step)."""
-    return cfg.opacity_decay and iteration > cfg.opacity_decay_from_iter
+    """Whether ``decay_opacity`` runs at ``iteration`` (Binocular3DGS: it > from_iter, before the
+    step; and it <= opacity_decay_until_iter, which is the end of the run as published)."""
+    return cfg.opacity_decay and cfg.opacity_decay_from_iter < iteration <= cfg.opacity_decay_until_iter
+
+
+def unseen_by_every_view(mean: np.ndarray, max_scale: np.ndarray, cameras, sigmas: float = 3.0) -> np.ndarray:
+    """(N,) bool: Gaussians (centres ``mean`` (N, 3), largest scales ``max_scale`` (N,), the cameras'
+    frame) that no camera of ``cameras`` can see: for every camera the centre is behind it (z <= its
+    near) or its ``sigmas``-sigma disc projects wholly outside the image."""
+    seen = np.zeros(len(mean), bool)
+    for cam in cameras:
+        X = mean @ cam.R.T + cam.t
+        z = X[:, 2]
+        front = z > cam.near
+        zs = np.where(front, z, 1.0)
+        u, v = cam.fx * X[:, 0] / zs + cam.cx, cam.fy * X[:, 1] / zs + cam.cy
+        reach = sigmas * max_scale * max(cam.fx, cam.fy) / zs
+        seen |= front & (u > -reach) & (u < cam.width + reach) & (v > -reach) & (v < cam.height + reach)
+    return ~seen
 
 
 # ---- kernels ------------------------------------------------------------------------------------
@@ -154,9 +171,11 @@ def _split_selection(grads, abs_grads, max_scale, max_radius, n_total, cfg: Dens
     return selected | selected_abs, int((selected_abs & ~selected).sum())
 
 
-def densify_and_prune(store, cfg: DensifyConfig, extent: float, rng: np.random.Generator, iteration: int) -> dict:
+def densify_and_prune(store, cfg: DensifyConfig, extent: float, rng: np.random.Generator, iteration: int,
+                      cameras=None) -> dict:
     """Clone, split (plus the AbsGS split) and prune ``store`` in place from its statistics, then
-    reset the statistics. ``extent`` is the cameras' extent in training units.
+    reset the statistics. ``extent`` is the cameras' extent in training units; ``cameras`` (the
+    training cameras, training frame) are needed with cfg.prune_unseen.
 
     Returns the counts {"cloned", "split", "abs_split", "pruned", "count"} ("split" counts the
     parents replaced by children, "abs_split" those among them chosen by the absolute gradient
@@ -197,6 +216,11 @@ def densify_and_prune(store, cfg: DensifyConfig, extent: float, rng: np.random.G
         # on screen size; we use the values it meant to use; new Gaussians have none yet)
         radius = np.concatenate([stats["max_radius2d"], np.zeros(n_grown - n_before)])
         prune |= (radius > cfg.max_screen_radius_px) | (all_scale > cfg.max_world_scale * extent)
+    if cfg.prune_unseen:  # what no training view needs
+        if cameras is None:
+            raise ValueError("densify_and_prune: prune_unseen needs the training cameras")
+        prune |= unseen_by_every_view(grown[("param", "mean")], np.exp(grown[("param", "log_scale")]).max(axis=1),
+                                      cameras, cfg.unseen_sigmas)
     parents = np.concatenate([split, np.zeros(n_grown - n_total, dtype=bool)])
     keep = ~(parents | prune)
     kept = {key: a[keep] for key, a in grown.items()}

@@ -254,6 +254,9 @@ def extract_mesh(render_view, cameras, scene, cfg: TrainConfig):
     cameras: the views' unit-frame cameras."""
     from dpgs_ti.mesh import extract_mesh as marching_cubes
     from dpgs_ti.mesh import fuse_tsdf
+    from dpgs_ti.resolution import apply_pixel_rule
+
+    tsdf = apply_pixel_rule(cfg, cameras).tsdf  # voxel and truncation for these cameras
 
     depths, colors = [], []
     for v in range(len(cameras)):
@@ -261,8 +264,8 @@ def extract_mesh(render_view, cameras, scene, cfg: TrainConfig):
         depths.append(np.where(out["alpha"] > 0.5, out["depth"], 0.0))
         colors.append(np.clip(out["color"], 0.0, 1.0))
     masks = [view.mask for view in scene.views] if all(view.mask is not None for view in scene.views) else None
-    volume = fuse_tsdf(depths, cameras, colors=colors, masks=masks, cfg=cfg.tsdf)
-    mesh = marching_cubes(volume, cfg.tsdf)
+    volume = fuse_tsdf(depths, cameras, colors=colors, masks=masks, cfg=tsdf)
+    mesh = marching_cubes(volume, tsdf)
     # mesh.ply stores float32 vertices: round to them, so that the evaluation here and any later
     # evaluation of the file see the same mesh (the evaluator's thinning is not continuous)
     mesh.vertices = scene.to_world(mesh.vertices).astype(np.float32).astype(np.float64)

@@ -35,6 +35,7 @@ from dpgs_ti.losses import PhotometricLoss, ScaleFlattening
 from dpgs_ti.mvs import (AbnormalEdges, ConfidenceMap, DepthPropagation, MultiViewLosses, NormalPriorLoss, ViewPriors,
                          add_depth_propagation_loss, add_edge_smoothing_loss, select_neighbours)
 from dpgs_ti.optim import Adam, active_sh_degree
+from dpgs_ti.resolution import apply_pixel_rule
 from dpgs_ti.render import Renderer
 from fields.gaussians import GaussianStore
 from scenes.scene import Scene
@@ -95,8 +96,10 @@ class Trainer:
         arch.settings()
         if len(scene.views) < 2:
             raise ValueError(f"scene {scene.source}: DP-GS needs at least 2 views, got {len(scene.views)}")
-        self.scene, self.cfg = scene, cfg
         self.cameras = scene.unit_cameras()
+        # pixel- and voxel-denominated settings for these cameras (rule "none": unchanged)
+        cfg = apply_pixel_rule(cfg, self.cameras)
+        self.scene, self.cfg = scene, cfg
         self.n_views = len(self.cameras)
         height = max(c.height for c in self.cameras)
         width = max(c.width for c in self.cameras)
@@ -191,7 +194,8 @@ class Trainer:
                 self.normal_loss.add(self.frames, self.priors, cam, view, self.loss, weights.lambda_normal)
                 total = added("normal", total)
             if terms["dp"]:
-                add_depth_propagation_loss(self.frames, self.propagation, self.loss, weights.lambda_dp)
+                add_depth_propagation_loss(self.frames, self.propagation, self.loss, weights.lambda_dp,
+                                           min_alpha=weights.dp_min_alpha)
                 total = added("dp", total)
             if terms["ds"]:
                 add_edge_smoothing_loss(self.frames, self.edges, self.priors, cam, view, self.loss, weights.lambda_ds)
@@ -214,7 +218,7 @@ class Trainer:
             decay_opacity(self.store, densify.opacity_decay_factor)
         self.optimizer.step(self.store, it)
         if densify_due(it, densify):
-            event = densify_and_prune(self.store, densify, self.extent, self.rng, it)
+            event = densify_and_prune(self.store, densify, self.extent, self.rng, it, self.cameras)
             event["iteration"] = it
             self.history.densify_events.append(event)
             if self.store.count == 0:

@@ -28,13 +28,14 @@ def _confidence_pass(depth: ti.template(), normal: ti.template(), dist: ti.templ
                      K_r: ti.math.mat3, K_r_inv: ti.math.mat3, K_s: ti.math.mat3, R_rs: ti.math.mat3,
                      t_rs: ti.math.vec3, R_sr: ti.math.mat3, t_sr: ti.math.vec3,
                      ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32,
-                     max_error: float, min_z: float, radius: ti.i32, eps: float, first: ti.i32,
+                     max_error: float, error_unit: float, min_z: float, radius: ti.i32, eps: float, first: ti.i32,
                      c_geo: ti.template(), c_pho: ti.template(), conf: ti.template()):
     for y, x in ti.ndrange(ref_h, ref_w):
         geo = 0.0
         pho = 0.0
+        # e in units of error_unit training pixels (negative: invalid, and stays negative)
         error = reprojection_error(depth, rs, ss, x, y, K_r, K_r_inv, K_s, R_rs, t_rs, R_sr, t_sr,
-                                   src_h, src_w, min_z)
+                                   src_h, src_w, min_z) / error_unit
         if error >= 0.0 and error <= max_error:
             geo = ti.exp(-error)
             plane_d = dist[rs, y, x]
@@ -93,7 +94,7 @@ class ConfidenceMap:
             overwrite = int(k == 0 and not keep_previous)
             _confidence_pass(frame.depth, frame.normal, frame.dist, priors.grey, ref_slot, src_slot, ref_view,
                              src_view, a.K_r, a.K_r_inv, a.K_s, a.R_rs, a.t_rs, a.R_sr, a.t_sr, ref.height,
-                             ref.width, src.height, src.width, cfg.max_reprojection_px, cfg.min_source_depth,
+                             ref.width, src.height, src.width, cfg.max_reprojection_px, cfg.error_unit_px, cfg.min_source_depth,
                              cfg.patch_radius, cfg.ncc_eps, overwrite, self.c_geo, self.c_pho, self.conf)
         _threshold(self.conf, cfg.tau, ref.height, ref.width, self.mask)
         self.size = (ref.height, ref.width)

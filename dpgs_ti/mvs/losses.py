@@ -18,21 +18,34 @@ from dpgs_ti.mvs.priors import ViewPriors, check_view
 from dpgs_ti.mvs.propagation import DepthPropagation
 
 
+@ti.ad.no_grad
 @ti.kernel
-def _depth_propagation_l1(depth: ti.template(), rs: ti.i32, target: ti.template(), mask: ti.template(),
-                          ts: ti.i32, n_masked: ti.template(), height: ti.i32, width: ti.i32, weight: float,
-                          loss: ti.template()):
+def _count_supervised(alpha: ti.template(), rs: ti.i32, mask: ti.template(), ts: ti.i32, min_alpha: float,
+                      height: ti.i32, width: ti.i32, count: ti.template()):
     for y, x in ti.ndrange(height, width):
-        if mask[ts, y, x] != 0:
-            loss[None] += weight * ti.abs(depth[rs, y, x] - target[ts, y, x]) / ti.max(n_masked[None], 1)
+        if mask[ts, y, x] != 0 and alpha[rs, y, x] > min_alpha:
+            count[None] += 1
 
 
-def add_depth_propagation_loss(frame, prop: DepthPropagation, loss, weight: float = 1.0, ref_slot: int = 0):
-    """loss += weight * L_dp, L_dp = sum_M |D - d_hat| / max(sum M, 1) (scene units) with D =
-    frame.depth[ref_slot] and (d_hat, M) the last ``prop.run``; gradient into frame.depth.grad."""
+@ti.kernel
+def _depth_propagation_l1(depth: ti.template(), alpha: ti.template(), rs: ti.i32, target: ti.template(),
+                          mask: ti.template(), ts: ti.i32, min_alpha: float, count: ti.template(), height: ti.i32,
+                          width: ti.i32, weight: float, loss: ti.template()):
+    for y, x in ti.ndrange(height, width):
+        if mask[ts, y, x] != 0 and alpha[rs, y, x] > min_alpha:
+            loss[None] += weight * ti.abs(depth[rs, y, x] - target[ts, y, x]) / ti.max(count[None], 1)
+
+
+def add_depth_propagation_loss(frame, prop: DepthPropagation, loss, weight: float = 1.0, ref_slot: int = 0,
+                               min_alpha: float = 0.0):
+    """loss += weight * L_dp, L_dp = sum_S |D - d_hat| / max(sum S, 1) (scene units) with D =
+    frame.depth[ref_slot], (d_hat, M) the last ``prop.run`` and S = M and alpha > min_alpha (0: S =
+    M, as published); gradient into frame.depth.grad."""
     h, w = prop.size
-    _depth_propagation_l1(frame.depth, ref_slot, prop.depth, prop.mask, prop.final, prop.n_masked, h, w,
-                          weight, loss)
+    prop.n_supervised[None] = 0
+    _count_supervised(frame.alpha, ref_slot, prop.mask, prop.final, min_alpha, h, w, prop.n_supervised)
+    _depth_propagation_l1(frame.depth, frame.alpha, ref_slot, prop.depth, prop.mask, prop.final, min_alpha,
+                          prop.n_supervised, h, w, weight, loss)
 
 
 @ti.kernel

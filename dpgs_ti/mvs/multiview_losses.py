@@ -15,6 +15,10 @@ For the reference slot r and one source slot s of ``FrameBuffers`` (s rendered b
   only (the grey values, the sampling pixels and the poses carry none, as in PGSR).
 
 Differences from PGSR, by design:
+* Named deviations, off by default (settings): e counted in reference pixels
+  (ConfidenceConfig.error_unit_px, the resolution rule); both losses only where the reference's
+  alpha exceeds GeometryLossConfig.pgsr_min_alpha (the unbiased depth's gradients grow as 1/alpha
+  at faint pixels).
 * The neighbour is rendered with the tape paused (the training loop's convention), so D_s is a
   constant here: PGSR also sends L_geo's gradient to D_s. (Taichi's adjoint of the bilinear
   sample writes that gradient into ``frame.depth.grad`` of slot s, which nothing reads.)
@@ -76,13 +80,15 @@ def _prepare(depth: ti.template(), normal: ti.template(), dist: ti.template(), g
              K_r: ti.math.mat3, K_r_inv: ti.math.mat3, K_s: ti.math.mat3, R_rs: ti.math.mat3,
              t_rs: ti.math.vec3, R_sr: ti.math.mat3, t_sr: ti.math.vec3,
              ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32, min_z: float, radius: ti.i32,
-             eps: float, max_error: float, max_cost: float, error: ti.template(), cost: ti.template(),
+             eps: float, max_error: float, error_unit: float, alpha: ti.template(), min_alpha: float,
+             max_cost: float, error: ti.template(), cost: ti.template(),
              ncc_valid: ti.template(), sums: ti.template(), count: ti.template()):
     for y, x in ti.ndrange(ref_h, ref_w):
-        e = reprojection_error(depth, rs, ss, x, y, K_r, K_r_inv, K_s, R_rs, t_rs, R_sr, t_sr, src_h, src_w, min_z)
+        e = reprojection_error(depth, rs, ss, x, y, K_r, K_r_inv, K_s, R_rs, t_rs, R_sr, t_sr, src_h, src_w,
+                               min_z) / error_unit
         c = 2.0
         valid = 0
-        if e >= 0.0 and e < max_error:
+        if e >= 0.0 and e < max_error and alpha[rs, y, x] > min_alpha:
             count[GEO] += 1
             plane_d = dist[rs, y, x]
             if plane_d > 0.0:
@@ -106,13 +112,13 @@ def _prepare(depth: ti.template(), normal: ti.template(), dist: ti.template(), g
 def _geo_loss(depth: ti.template(), rs: ti.i32, ss: ti.i32,
               K_r: ti.math.mat3, K_r_inv: ti.math.mat3, K_s: ti.math.mat3, R_rs: ti.math.mat3,
               t_rs: ti.math.vec3, R_sr: ti.math.mat3, t_sr: ti.math.vec3,
-              ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32, min_z: float,
+              ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32, min_z: float, error_unit: float,
               error: ti.template(), count: ti.template(), weight: float, loss: ti.template()):
     for y, x in ti.ndrange(ref_h, ref_w):
         e0 = error[y, x]  # prepare's e: the detached weight exp(-e0) and the validity (a valid
         if e0 > 0.0:  # pixel with e = 0 adds 0, and |p - p'| has no derivative there)
             e = reprojection_error(depth, rs, ss, x, y, K_r, K_r_inv, K_s, R_rs, t_rs, R_sr, t_sr, src_h, src_w,
-                                   min_z)
+                                   min_z) / error_unit
             loss[None] += weight * ti.exp(-e0) * e / count[GEO]
 
 
@@ -199,7 +205,7 @@ class MultiViewLosses:
             _prepare(f.depth, f.normal, f.dist, pair.priors.grey, pair.ref_slot, pair.src_slot, pair.ref_view,
                      pair.src_view, a.K_r, a.K_r_inv, a.K_s, a.R_rs, a.t_rs, a.R_sr, a.t_sr, pair.ref.height,
                      pair.ref.width, pair.src.height, pair.src.width, c.min_source_depth, c.patch_radius, c.ncc_eps,
-                     g.geo_max_error_px, g.ncc_max_cost, self.error, self.cost, self.ncc_valid, self.sums, self.count)
+                     g.geo_max_error_px, c.error_unit_px, f.alpha, g.pgsr_min_alpha, g.ncc_max_cost, self.error, self.cost, self.ncc_valid, self.sums, self.count)
 
         @ti.ad.grad_for(prepare_pass)
         def prepare_pass_grad(pair: _Pair):
@@ -237,7 +243,8 @@ class MultiViewLosses:
         a = pair.args
         _geo_loss(pair.frame.depth, pair.ref_slot, pair.src_slot, a.K_r, a.K_r_inv, a.K_s, a.R_rs, a.t_rs, a.R_sr,
                   a.t_sr, pair.ref.height, pair.ref.width, pair.src.height, pair.src.width,
-                  self.confidence.min_source_depth, self.error, self.count, weight, loss)
+                  self.confidence.min_source_depth, self.confidence.error_unit_px, self.error, self.count, weight,
+                  loss)
 
     def add_ncc(self, loss, weight: float = 1.0):
         """loss += weight * L_ncc of the last ``prepare`` (dimensionless); gradient into

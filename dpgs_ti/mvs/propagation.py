@@ -3,7 +3,8 @@
 Each iteration re-estimates every non-anchor pixel i from its masked 8-neighbours j: j proposes
 the depth where the ray of i meets the plane through j's point with j's prior normal n_j,
 d_i = d_j (n_j . r_j) / (n_j . r_i) (z = 1 rays, so d is z-depth), and the accepted proposals are
-averaged; i joins the mask when one is accepted. Anchors keep their rendered depth. A proposal is
+averaged; i joins the mask when one is accepted. Anchors keep their rendered depth (cfg.anchors
+"keep"), or are re-estimated like every other pixel ("reaverage"). A proposal is
 rejected when the ray of i grazes the plane (|n_j . r_i| / |r_i| < grazing_cos) or when the priors
 of i and j disagree (n_i . n_j < normal_agreement_cos). The region grows by one 8-connected ring
 per iteration. No gradients: the output is the L_dp target.
@@ -30,9 +31,9 @@ def _seed(depth: ti.template(), rs: ti.i32, anchors: ti.template(), height: ti.i
 @ti.kernel
 def _propagate_once(prior: ti.template(), view: ti.i32, anchors: ti.template(), src: ti.i32, dst: ti.i32,
                     K_inv: ti.math.mat3, height: ti.i32, width: ti.i32, grazing_cos: float, agreement_cos: float,
-                    out_depth: ti.template(), out_mask: ti.template()):
+                    reaverage: ti.i32, out_depth: ti.template(), out_mask: ti.template()):
     for y, x in ti.ndrange(height, width):
-        if anchors[y, x] != 0:
+        if anchors[y, x] != 0 and reaverage == 0:
             out_depth[dst, y, x] = out_depth[src, y, x]
             out_mask[dst, y, x] = 1
         else:
@@ -53,8 +54,15 @@ def _propagate_once(prior: ti.template(), view: ti.i32, anchors: ti.template(), 
                             if proposal > 0.0:
                                 total += proposal
                                 count += 1
-            out_depth[dst, y, x] = total / ti.max(count, 1)
-            out_mask[dst, y, x] = ti.cast(count > 0, ti.i32)
+            if count > 0:
+                out_depth[dst, y, x] = total / count
+                out_mask[dst, y, x] = 1
+            elif anchors[y, x] != 0:  # "reaverage": an anchor without a proposal keeps its depth
+                out_depth[dst, y, x] = out_depth[src, y, x]
+                out_mask[dst, y, x] = 1
+            else:
+                out_depth[dst, y, x] = 0.0
+                out_mask[dst, y, x] = 0
 
 
 @ti.kernel
@@ -74,6 +82,7 @@ class DepthPropagation:
         self.depth = ti.field(real, shape=(2, self.height, self.width))
         self.mask = ti.field(ti.i32, shape=(2, self.height, self.width))
         self.n_masked = ti.field(ti.i32, shape=())
+        self.n_supervised = ti.field(ti.i32, shape=())  # L_dp's normaliser (masked pixels with enough alpha)
         self.final = 0
         self.size = (0, 0)
 
@@ -93,9 +102,11 @@ class DepthPropagation:
         K_inv = mat3(np.linalg.inv(camera.K))
         _seed(frame.depth, ref_slot, anchors, h, w, self.depth, self.mask)
         cfg = self.cfg
+        if cfg.anchors not in ("keep", "reaverage"):
+            raise ValueError(f"propagation.anchors must be 'keep' or 'reaverage', got {cfg.anchors!r}")
         for t in range(iterations):
             _propagate_once(priors.normal, view, anchors, t % 2, (t + 1) % 2, K_inv, h, w, cfg.grazing_cos,
-                            cfg.normal_agreement_cos, self.depth, self.mask)
+                            cfg.normal_agreement_cos, int(cfg.anchors == "reaverage"), self.depth, self.mask)
         self.final = iterations % 2
         self.n_masked[None] = 0
         _count_masked(self.mask, self.final, h, w, self.n_masked)
