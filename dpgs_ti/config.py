@@ -386,7 +386,10 @@ class TrainConfig:
 #   long as it can afford and then lets the kept Gaussians settle to full opacity with L_dp on;
 # * the position learning rate keeps the total travel of the published 10K schedule: init and
 #   final x 10000 / iterations (PGSR's log-linear decay still ends at the last iteration);
-# * pixel- and voxel-denominated settings follow the resolution rule (PixelRuleConfig "focal").
+# * pixel- and voxel-denominated settings follow the resolution rule (PixelRuleConfig "focal");
+# * named deviations, fixed before any Chamfer was seen: L_dp and PGSR's L_geo / L_ncc only where
+#   alpha > 0.5 (the threshold of L_normal and of the mesh's depths; GeometryLossConfig), and the
+#   Gaussians that no training view can see are pruned (DensifyConfig.prune_unseen).
 SHORT_RUN = {"densify_end": 0.5, "decay_end": 0.5, "position_lr_iterations": 10_000}
 
 
@@ -395,10 +398,12 @@ def short_run(iterations: int, resolution: tuple) -> dict:
     lr = OptimConfig()
     travel = SHORT_RUN["position_lr_iterations"] / iterations
     return {"iterations": iterations, "resolution": resolution,
-            "densify": {"until_iter": int(round(SHORT_RUN["densify_end"] * iterations)),
-                        "opacity_decay_until_iter": int(round(SHORT_RUN["decay_end"] * iterations))},
             "optim": {"position_lr_init": lr.position_lr_init * travel,
                       "position_lr_final": lr.position_lr_final * travel},
+            "loss": {"geometry": {"dp_min_alpha": 0.5, "pgsr_min_alpha": 0.5}},
+            "densify": {"until_iter": int(round(SHORT_RUN["densify_end"] * iterations)),
+                        "opacity_decay_until_iter": int(round(SHORT_RUN["decay_end"] * iterations)),
+                        "prune_unseen": True},
             "pixel_rule": {"rule": "focal"}}
 
 

@@ -101,6 +101,7 @@ def patch_ncc(grey_r, grey_s, xs, ys, planes, ref: Camera, src: Camera, radius, 
 def confidence(depth_r, normal_r, dist_r, grey_r, depth_s, grey_s, ref: Camera, src: Camera, cfg):
     """(c_geo, c_pho, conf), each (H, W), of the reference rendering against one source."""
     error, ok = reprojection_error(depth_r, depth_s, ref, src, cfg.min_source_depth)
+    error = error / cfg.error_unit_px  # e counted in units of error_unit_px training pixels
     ok &= error <= cfg.max_reprojection_px
     c_geo = np.where(ok, np.exp(-error), 0.0)
     c_pho = np.zeros(depth_r.shape)
@@ -161,12 +162,18 @@ def propagate(depth, anchors, prior, camera: Camera, iterations, cfg):
             accept &= proposal > 0
             total += np.where(accept, proposal, 0.0)
             count += accept
-        d = np.where(anchors, d, np.where(count > 0, total / np.maximum(count, 1), 0.0))
+        averaged = np.where(count > 0, total / np.maximum(count, 1), 0.0)
+        if cfg.anchors == "keep":
+            d = np.where(anchors, d, averaged)
+        else:  # "reaverage": anchors too, keeping their depth only without an accepted proposal
+            d = np.where(count > 0, averaged, np.where(anchors, d, 0.0))
         m = anchors | (count > 0)
     return d, m
 
 
-def depth_propagation_loss(depth, target, mask):
+def depth_propagation_loss(depth, target, mask, alpha=None, min_alpha=0.0):
+    if alpha is not None:
+        mask = mask & (alpha > min_alpha)
     return np.abs(depth - target)[mask].sum() / max(mask.sum(), 1)
 
 

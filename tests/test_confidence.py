@@ -257,3 +257,29 @@ def test_prior_pixels_with_zero_confidence_carry_no_prior():
     stored = ViewPriors.from_views(views).normal.to_numpy()[0]
     np.testing.assert_array_equal(stored[2:4, 1:5], 0.0)
     np.testing.assert_array_equal(stored[confidence > 0], normal[confidence > 0])
+
+
+def test_reprojection_error_in_reference_pixels(sphere):
+    """With error_unit_px = s (the resolution rule), e is counted in units of s training pixels:
+    C_geo = exp(-e / s), cut off at e / s <= 1, against the twin."""
+    from dataclasses import replace
+
+    rng = np.random.default_rng(4)
+    noise = 1.0 + 0.01 * rng.standard_normal((HEIGHT, WIDTH))
+    r0 = dict(sphere.renders[0])
+    r0["depth"], r0["dist"] = r0["depth"] * noise, r0["dist"] * noise
+    cfg = replace(CFG, error_unit_px=2.0)
+    fill_frame(sphere.frame, 0, r0)
+    try:
+        out = run(ConfidenceMap(HEIGHT, WIDTH, cfg), sphere)
+    finally:
+        fill_frame(sphere.frame, 0, sphere.renders[0])
+    twin = ref_impl.confidence(r0["depth"], r0["normal"], r0["dist"], r0["grey"], sphere.renders[1]["depth"],
+                               sphere.renders[1]["grey"], sphere.cams[0], sphere.cams[1], cfg)
+    unit = ref_impl.confidence(r0["depth"], r0["normal"], r0["dist"], r0["grey"], sphere.renders[1]["depth"],
+                               sphere.renders[1]["grey"], sphere.cams[0], sphere.cams[1], CFG)
+    np.testing.assert_allclose(out["c_geo"], twin[0], atol=1e-9)
+    np.testing.assert_allclose(out["conf"], twin[2], atol=1e-9)
+    both = unit[0] > 0  # exp(-e / 2) = sqrt(exp(-e)), and the cut-off moves from 1 px to 2 px
+    np.testing.assert_allclose(twin[0][both], np.sqrt(unit[0][both]), rtol=1e-9)
+    assert both.sum() > 500 and (twin[0] > 0).sum() > both.sum()

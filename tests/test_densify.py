@@ -230,3 +230,50 @@ def test_init_from_points_rejects_bad_input():
         init_from_points(store, np.zeros((3, 3)), np.zeros((3, 3)), PointInitConfig())
     with pytest.raises(ValueError, match=r"\[0, 1\]"):
         init_from_points(store, np.random.rand(6, 3), np.full((6, 3), 255.0), PointInitConfig())
+
+
+def test_opacity_decay_ends_at_its_until_iteration():
+    cfg = DensifyConfig(opacity_decay_until_iter=1000)
+    assert [decay_due(it, cfg) for it in (501, 1000, 1001)] == [True, True, False]
+
+
+def test_unseen_gaussians_are_the_ones_no_camera_sees():
+    """A Gaussian is unseen when for every camera its centre is behind the near plane or its
+    3-sigma disc projects wholly outside the image (brute force per camera below)."""
+    from dpgs_ti.camera import Camera
+    from dpgs_ti.densify import unseen_by_every_view
+
+    cams = [Camera.look_at(eye, [0.0, 0.0, 0.0], [0.0, 0.0, 1.0], 100.0, 100.0, 32.0, 24.0, 64, 48, near=0.1)
+            for eye in ([0.0, -3.0, 0.5], [3.0, 0.0, 0.5])]
+    rng = np.random.default_rng(2)
+    mean = rng.uniform(-6, 6, (4000, 3))
+    scale = np.exp(rng.uniform(np.log(1e-3), np.log(0.5), 4000))
+    unseen = unseen_by_every_view(mean, scale, cams)
+    seen = np.zeros(4000, bool)
+    for cam in cams:
+        for i in range(4000):
+            X = cam.R @ mean[i] + cam.t
+            if X[2] <= cam.near:
+                continue
+            u, v = 100.0 * X[0] / X[2] + 32.0, 100.0 * X[1] / X[2] + 24.0
+            r = 3.0 * scale[i] * 100.0 / X[2]
+            seen[i] |= (-r < u < 64 + r) and (-r < v < 48 + r)
+    np.testing.assert_array_equal(unseen, ~seen)
+    assert 100 < seen.sum() < 3900
+    assert not unseen[np.linalg.norm(mean, axis=1) < 0.3].any()  # the scene centre is seen
+
+
+def test_prune_unseen_removes_only_unseen_gaussians():
+    from dpgs_ti.camera import Camera
+
+    cam = Camera.look_at([0.0, -3.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0], 100.0, 100.0, 32.0, 24.0, 64, 48)
+    store = build_store([(SMALL, 0.5, 0.0, 0.0, 0, 0)] * 4)
+    params = store.get_params()
+    params["mean"][:] = [[0, 0, 0], [0.1, 0, 0.1], [0, -10, 0], [40, 0, 0]]  # seen, seen, behind, aside
+    store.set_params(**params)
+    cfg = DensifyConfig(prune_unseen=True)
+    with pytest.raises(ValueError, match="cameras"):
+        densify_and_prune(store, cfg, EXTENT, np.random.default_rng(0), 600)
+    result = densify_and_prune(store, cfg, EXTENT, np.random.default_rng(0), 600, [cam])
+    assert (result["pruned"], store.count) == (2, 2)
+    np.testing.assert_allclose(store.get_params()["mean"], [[0, 0, 0], [0.1, 0, 0.1]], atol=1e-6)

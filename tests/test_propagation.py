@@ -123,3 +123,67 @@ def test_depth_propagation_loss_value_and_gradient(prop, anchors, plane):
         assert (grad[~target["mask"]] == 0).all()
     finally:
         fill_frame(plane.frame, 0, r0)
+
+
+REAVERAGE = PropagationConfig(anchors="reaverage")
+
+
+def test_anchor_variants_on_an_analytic_plane(anchors, plane):
+    """Both readings of the anchors' update are exact on a plane with exact depth and prior; with
+    noisy anchor depths "keep" leaves the anchors' noise in the L_dp target (their L_dp term is 0)
+    while "reaverage" re-estimates them from their neighbours (the twin in mvs_reference.py), which
+    averages the noise down on the plane."""
+    prop_keep, prop_re = DepthPropagation(HEIGHT, WIDTH, CFG), DepthPropagation(HEIGHT, WIDTH, REAVERAGE)
+    exact = plane.renders[0]["depth"]
+    seeds = np.zeros((HEIGHT, WIDTH), bool)
+    seeds[20:40, 20:44] = True  # a dense confident block: every anchor has anchor neighbours
+    anchors.from_numpy(seeds.astype(np.int32))
+    for prop in (prop_keep, prop_re):
+        out = prop.run(plane.frame, anchors, plane.priors, plane.cams[0], 0, iterations=4).to_numpy()
+        assert np.abs(out["depth"] - exact)[out["mask"]].max() / exact.max() < 1e-4
+        np.testing.assert_array_equal(out["mask"], binary_dilation(seeds, np.ones((3, 3), bool), iterations=4))
+    rng = np.random.default_rng(12)
+    noisy = exact * (1 + 0.01 * rng.standard_normal(exact.shape))
+    r0 = plane.renders[0]
+    fill_frame(plane.frame, 0, dict(r0, depth=noisy))
+    try:
+        keep = prop_keep.run(plane.frame, anchors, plane.priors, plane.cams[0], 0, iterations=4).to_numpy()
+        re = prop_re.run(plane.frame, anchors, plane.priors, plane.cams[0], 0, iterations=4).to_numpy()
+    finally:
+        fill_frame(plane.frame, 0, r0)
+    np.testing.assert_array_equal(keep["depth"][seeds], noisy[seeds])
+    d_twin, m_twin = ref_impl.propagate(noisy, seeds, r0["normal"], plane.cams[0], 4, REAVERAGE)
+    np.testing.assert_array_equal(re["mask"], m_twin)
+    np.testing.assert_allclose(re["depth"], d_twin, rtol=1e-9, atol=1e-12)
+    inner = binary_dilation(~seeds, np.ones((3, 3), bool), iterations=5)  # away from the block's edge
+    inner = seeds & ~inner
+    err_keep = np.abs(keep["depth"] - exact)[inner].std()
+    err_re = np.abs(re["depth"] - exact)[inner].std()
+    assert inner.sum() > 50 and err_re < 0.5 * err_keep
+
+
+def test_depth_propagation_loss_alpha_mask(prop, anchors, plane):
+    """With min_alpha, L_dp averages over the masked pixels whose alpha exceeds it (twin), and the
+    faint ones get no gradient."""
+    rng = np.random.default_rng(8)
+    r0 = plane.renders[0]
+    seeds = sparse_anchors(step=6, phase=2)
+    anchors.from_numpy(seeds.astype(np.int32))
+    target = prop.run(plane.frame, anchors, plane.priors, plane.cams[0], 0, iterations=2).to_numpy()
+    rendered = r0["depth"] * (1 + 0.05 * rng.standard_normal(r0["depth"].shape))
+    alpha = rng.uniform(0.0, 1.0, r0["depth"].shape)
+    fill_frame(plane.frame, 0, dict(r0, depth=rendered, alpha=alpha))
+    loss = ti.field(arch.settings().real, shape=(), needs_grad=True)
+    try:
+        expected = ref_impl.depth_propagation_loss(rendered, target["depth"], target["mask"], alpha, 0.5)
+        unmasked = ref_impl.depth_propagation_loss(rendered, target["depth"], target["mask"])
+        assert abs(expected - unmasked) > 1e-4 * unmasked
+        loss[None] = 0.0
+        with ti.ad.Tape(loss=loss):
+            add_depth_propagation_loss(plane.frame, prop, loss, 1.0, min_alpha=0.5)
+        assert abs(loss[None] - expected) < 1e-12
+        grad = plane.frame.depth.grad.to_numpy()[0, :HEIGHT, :WIDTH]
+        assert (grad[alpha <= 0.5] == 0).all()
+        assert (np.abs(grad[target["mask"] & (alpha > 0.5) & ~seeds]) > 0).mean() > 0.9
+    finally:
+        fill_frame(plane.frame, 0, r0)
