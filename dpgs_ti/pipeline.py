@@ -439,7 +439,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         "normal_prior": scene.meta["prior_used"], "normal_model": scene.meta["normal_model"],
         "mesh": {"vertices": len(mesh.vertices), "faces": len(mesh.faces)},
         "evaluation": evaluation, "densify_events": trainer.history.densify_events,
-        "config": as_dict(cfg),
+        "config": as_dict(trainer.cfg),  # as trained: with the resolution rule's conversions
     }
     (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
     return metrics

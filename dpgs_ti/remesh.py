@@ -36,11 +36,14 @@ def remesh_run(out_dir, tsdf_changes: dict, dtu_gt=None, cache: dict | None = No
     ground truth (``dtu_gt``: the SampleSet folder, if not the scene's own), and update metrics.json:
     "evaluation", "mesh" and config "tsdf" become the new ones, "remeshed" keeps the previous ones.
     ``cache`` (a dict the caller keeps) reuses the Taichi fields between runs of one image size.
+    Under the resolution rule (pixel_rule "focal") the TSDF lengths given are read at the reference
+    pixel footprint and scaled to the run's, as training read them (dpgs_ti.resolution).
     Returns the updated metrics. mesh.ply and metrics.json are replaced atomically."""
     from dpgs_ti.io.checkpoint import load_checkpoint
     from dpgs_ti.pipeline import (RunOptions, evaluate_mesh, extract_mesh, find_dtu_ground_truth, load_run_config,
                                   load_training_views)
     from dpgs_ti.render import Renderer
+    from dpgs_ti.resolution import apply_pixel_rule
     from fields.gaussians import GaussianStore
 
     out_dir = Path(out_dir)
@@ -78,7 +81,7 @@ def remesh_run(out_dir, tsdf_changes: dict, dtu_gt=None, cache: dict | None = No
     metrics["remeshed"] = {"previous": previous, "changes": dict(tsdf_changes)}
     metrics["mesh"] = {"vertices": len(mesh.vertices), "faces": len(mesh.faces)}
     metrics["evaluation"] = evaluation
-    metrics["config"]["tsdf"] = as_dict(cfg.tsdf)
+    metrics["config"]["tsdf"] = as_dict(apply_pixel_rule(cfg, cameras).tsdf)  # the lengths fused with
     _write_atomically(out_dir / "mesh.ply", lambda p: mesh.export(p, file_type="ply"))
     _write_atomically(out_dir / "metrics.json", lambda p: p.write_text(json.dumps(metrics, indent=2, default=str)))
     return metrics

@@ -18,7 +18,7 @@ from pathlib import Path
 
 from dpgs_ti.config import (DEFAULT_NORMAL_LEVEL, NORMAL_DEGRADE_LEVELS, PAPER_ABLATION_CD, PAPER_INIT_CD,
                             PAPER_PGSR_CD, PAPER_PRIOR_CD, PAPER_PROPAGATION_CD, PRESETS, ConfidenceConfig,
-                            PropagationConfig, SyntheticGroundTruthConfig, resolve)
+                            DensifyConfig, NeighbourConfig, PropagationConfig, SyntheticGroundTruthConfig, resolve)
 from dpgs_ti.pipeline import DEFAULT_VIEWS, PATCHMATCH_PRIOR
 from scenes.synthetic import SCENES
 from scenes.synthetic.views import normal_folder
@@ -107,6 +107,15 @@ AXES = {
         Method("init_gt", "ground-truth-sampled cloud (the '#' analogue)", ("--init", "{scene}/points_gt.ply")),
     ), {"init_dense": PAPER_INIT_CD["colmap"], "init_gt": PAPER_INIT_CD["mast3r"]},
         "paper Table 1, DTU: Ours (COLMAP cloud) / Ours# (MASt3R dense cloud)"),
+    # The settings of issue 12 that the dev suite decides (docs/benchmark/small/README.md says how).
+    "choices": Axis("choices", "Settings decided on the dev suite", (
+        _setting("pd0.01", "percent_dense 0.01 (3DGS, Binocular3DGS; default PGSR's 0.001)", "densify.percent_dense",
+                 0.01, DensifyConfig().percent_dense),
+        _setting("source_drawn", "source view drawn among 2 neighbours (PGSR; default the nearest)",
+                 "neighbours.count", 2, NeighbourConfig().count),
+        _setting("anchors_reaverage", "L_dp anchors re-averaged (default: keep their depth)", "propagation.anchors",
+                 "reaverage", PropagationConfig().anchors),
+    ), {}),
     "views": Axis("views", "View sets", (
         Method("views_small", f"small overlap {_SMALL_VIEWS} (the default)", same_as=FULL),
         Method("views_large", f"large overlap {_LARGE_VIEWS.replace(',', ', ')}", ("--views", _LARGE_VIEWS)),
@@ -118,6 +127,7 @@ SUITES = {
     "priors": ("priors",),
     "init": ("init",),
     "views": ("views",),
+    "choices": ("choices",),
 }
 SUITES["all"] = tuple(axis for axes in SUITES.values() for axis in axes)
 METHODS = {m.name: m for axis in AXES.values() for m in axis.methods}
