@@ -277,3 +277,19 @@ def test_prune_unseen_removes_only_unseen_gaussians():
     result = densify_and_prune(store, cfg, EXTENT, np.random.default_rng(0), 600, [cam])
     assert (result["pruned"], store.count) == (2, 2)
     np.testing.assert_allclose(store.get_params()["mean"], [[0, 0, 0], [0.1, 0, 0.1]], atol=1e-6)
+
+
+def test_prune_unseen_keeps_all_of_a_360_degree_scene():
+    """statue_360: every surface point of the scene (statue, plinth, the whole 2.6 m ground) is
+    seen by some camera of the two rings, so none of it would be pruned; a point high above the
+    rings, which no camera looks at, would be."""
+    from dpgs_ti.densify import unseen_by_every_view
+    from scenes.synthetic.catalogue import build_geometry
+    from scenes.synthetic.rig import ring_cameras
+
+    cams = ring_cameras(400, 300, np.random.default_rng(0))
+    vertices = build_geometry("statue_360").vertices
+    points = vertices[np.random.default_rng(1).choice(len(vertices), min(len(vertices), 20000), replace=False)]
+    assert np.ptp(points[:, 0]) > 2.5  # the ground's corners are in the sample
+    assert not unseen_by_every_view(points, np.full(len(points), 1e-3), cams).any()
+    assert unseen_by_every_view(np.array([[0.0, 0.0, 12.0]]), np.array([1e-3]), cams).all()
