@@ -128,6 +128,12 @@ def test_every_schedule_setting_is_declared_iteration_valued():
     assert checked >= 10
 
 
+# what the short-run policy (config.SHORT_RUN) sets beyond the scaled schedules
+SHORT_RUN_KEYS = {"densify.until_iter", "densify.opacity_decay_until_iter", "optim.position_lr_init",
+                  "optim.position_lr_final", "loss.geometry.dp_min_alpha", "loss.geometry.pgsr_min_alpha",
+                  "densify.prune_unseen", "pixel_rule.rule"}
+
+
 def test_quick_preset_is_the_paper_schedule_scaled_by_one_fifth():
     from dpgs_ti.config import resolve
 
@@ -137,15 +143,35 @@ def test_quick_preset_is_the_paper_schedule_scaled_by_one_fifth():
     scaled = 0
     for (name, f, p), (_, _, q) in zip(_walk(paper), _walk(quick)):
         kind = f.metadata.get("scale")
+        if name in SHORT_RUN_KEYS:
+            continue
         if kind == "iterations":
             assert q == max(round(p / 5), 1 if p > 0 else 0), name
             scaled += 1
         elif name != "resolution":
             assert q == p, name
     assert scaled >= 12
-    assert (quick.densify.from_iter, quick.densify.interval, quick.densify.until_iter) == (100, 20, 2000)
+    assert (quick.densify.from_iter, quick.densify.interval) == (100, 20)
     assert (quick.optim.position_lr_max_steps, quick.loss.dp_from_iter, quick.densify.opacity_decay_factor) == (
         2000, 460, 0.995)  # the decay factor is a rate, kept as published
+
+
+def test_short_run_policy_of_the_reduced_presets():
+    """quick and small: densification and opacity decay end at half the run, the position lr keeps
+    the 10K schedule's total travel, the resolution rule and the named deviations are on."""
+    from dpgs_ti.config import resolve
+
+    paper = resolve("paper")
+    travel = lambda c: sum(c.optim.position_lr_init * (c.optim.position_lr_final / c.optim.position_lr_init) ** (
+        k / c.optim.position_lr_max_steps) for k in range(c.iterations))  # noqa: E731 (log-linear decay)
+    for name, n in (("quick", 2000), ("small", 1000)):
+        cfg = resolve(name)
+        assert (cfg.densify.until_iter, cfg.densify.opacity_decay_until_iter) == (n // 2, n // 2)
+        assert travel(cfg) == pytest.approx(travel(paper), rel=5e-3)  # sums of n vs 10000 steps
+        assert cfg.pixel_rule.rule == "focal" and cfg.densify.prune_unseen
+        assert cfg.loss.geometry.dp_min_alpha == cfg.loss.geometry.pgsr_min_alpha == 0.5
+    assert paper.pixel_rule.rule == "none" and not paper.densify.prune_unseen
+    assert (paper.densify.until_iter, paper.densify.opacity_decay_until_iter) == (10000, 10000)
 
 
 def test_paper_preset_values_and_overrides():

@@ -90,8 +90,10 @@ def trainer(tiny_scene):
     from dpgs_ti.train import Trainer
 
     _, scene, init, _ = tiny_scene
-    # every term from the first iteration, so that a few steps exercise all of them
-    return Trainer(scene, init.xyz, init.rgb, tiny_config(iterations=40, loss={"dp_from_iter": 1, "ds_from_iter": 1}))
+    # every term from the first iteration, so that a few steps exercise all of them; densification
+    # and opacity decay to the end (quick ends them at half the run), so that the resumed half has them
+    return Trainer(scene, init.xyz, init.rgb, tiny_config(iterations=40, loss={"dp_from_iter": 1, "ds_from_iter": 1},
+                                                          densify={"until_iter": 40, "opacity_decay_until_iter": 40}))
 
 
 def test_resumed_run_ends_with_the_same_gaussians(trainer, tmp_path):
