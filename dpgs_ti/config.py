@@ -9,6 +9,8 @@ Sources are abbreviated: [paper] = ../shared/paper/DP-GS.tex; [method §x] / [re
 
 from __future__ import annotations
 
+import json
+import numbers
 from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 
 
@@ -57,20 +59,60 @@ def as_dict(cfg) -> dict:
     return asdict(cfg)
 
 
-def override(cfg, changes: dict):
+def override(cfg, changes: dict, where: str = ""):
     """Apply a nested mapping of overrides to a (nested, frozen) config dataclass.
 
-    Unknown keys raise ValueError naming the key, so that a typo in a preset cannot pass silently.
+    Unknown keys raise ValueError naming the key, so that a typo in a preset cannot pass silently;
+    each value is checked against its setting's declared type (``typed_value``), so that a bad
+    ``--set`` value fails before any work. ``where`` is the dotted prefix used in the messages.
     """
-    names = {f.name for f in fields(cfg)}
+    known = {f.name: f for f in fields(cfg)}
     updates = {}
     for key, value in changes.items():
-        if key not in names:
-            raise ValueError(f"{type(cfg).__name__} has no setting {key!r} (known: {', '.join(sorted(names))})")
+        if key not in known:
+            raise ValueError(f"{type(cfg).__name__} has no setting {key!r} (known: {', '.join(sorted(known))})")
         current = getattr(cfg, key)
-        updates[key] = override(current, value) if is_dataclass(current) and isinstance(value, dict) else value
+        if is_dataclass(current):
+            if not isinstance(value, dict):
+                raise ValueError(f"setting {where}{key} is a group of settings, not a value (got {value!r})")
+            updates[key] = override(current, value, f"{where}{key}.")
+        else:
+            updates[key] = typed_value(f"{where}{key}", known[key].type, value)
     return replace(cfg, **updates)
 
+
+_SCALAR_TYPES = {"bool": bool, "int": int, "float": float, "str": str, "tuple": tuple}
+
+
+def _as_tuple(value):
+    return tuple(_as_tuple(v) if isinstance(v, (list, tuple)) else v for v in value)
+
+
+def typed_value(name: str, annotation: str, value):
+    """``value`` for the setting ``name`` declared as ``annotation`` ("float", "tuple | None", ...):
+    an int is accepted for a float (as float), a list for a tuple (as a tuple, nested lists too);
+    booleans only from true/false, integers only from integers. Anything else raises ValueError
+    naming the setting, the value and the type wanted."""
+    options = [part.strip() for part in str(annotation).split("|")]
+    if value is None and "None" in options:
+        return None
+    wanted = [_SCALAR_TYPES[o] for o in options if o in _SCALAR_TYPES]
+    if not wanted:  # a type this check does not know: left to the code that uses it
+        return value
+    kind = wanted[0]
+    if kind is bool and isinstance(value, bool):
+        return value
+    if kind is int and isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        return int(value)
+    if kind is float and isinstance(value, numbers.Real) and not isinstance(value, bool):
+        return float(value)
+    if kind is str and isinstance(value, str):
+        return value
+    if kind is tuple and isinstance(value, (list, tuple)):
+        return _as_tuple(value)
+    hint = {bool: "true or false", int: "an integer", float: "a number", str: "a string",
+            tuple: "a list such as [1, 2]"}[kind]
+    raise ValueError(f"setting {name} = {value!r}: expected {hint} ({annotation})")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -359,6 +401,12 @@ class PointInitConfig:
     opacity: float = 0.1  # inverse_sigmoid(0.1) [method §2.8]
     neighbours: int = 3  # scale = sqrt(mean squared distance to the 3 nearest points) [method §2.8]
     min_squared_distance: float = 1e-7  # 3DGS clamp_min(distCUDA2, 1e-7) for duplicate points
+    # The dense (PatchMatch) cloud is averaged on a voxel grid whose edge is this many training pixels
+    # at the cloud's median depth (scenes.init_points.thin_to_training_pixels; 0 = keep every point).
+    # A fusion holds ~1 point per consistent pixel per view (125K at 400x300, 3 views, 1.4-1.7 s/it);
+    # one point per 2x2 pixels of surface, however many views saw it, is about the density of the
+    # demo's sparse SIFT cloud (15-17K) and leaves the rest to densification [issue 15].
+    dense_voxel_px: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -453,7 +501,7 @@ def scale_iterations(cfg, new_iterations: int, old_iterations: int | None = None
 def _apply(cfg, changes: dict):
     changes = dict(changes)
     if "iterations" in changes:
-        cfg = scale_iterations(cfg, int(changes.pop("iterations")))
+        cfg = scale_iterations(cfg, typed_value("iterations", "int", changes.pop("iterations")))
     return override(cfg, changes)
 
 
@@ -464,6 +512,18 @@ def resolve(preset: str = "paper", overrides: dict | None = None) -> TrainConfig
         raise ValueError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     cfg = _apply(TrainConfig(), PRESETS[preset])
     return _apply(cfg, overrides or {})
+
+
+def parse_setting(text: str) -> tuple:
+    """A command line's "KEY=VALUE" -> (KEY, VALUE), the value read as JSON when it is JSON
+    (numbers, [616, 1064], true), else kept as a string ("+x-y-z")."""
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise ValueError(f"expected KEY=VALUE, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
 
 
 def dotted_overrides(settings, into: dict | None = None) -> dict:
@@ -491,6 +551,8 @@ PAPER_PROPAGATION_CD = {4: 1.126, 6: 1.069, 8: 1.052, 10: 1.021, 12: 1.063, 14: 
 PAPER_PRIOR_CD = {"Omnidata": 1.14, "Metric3Dv2": 1.02, "StableNormal": 1.05}  # normal prior [paper Table 6]
 PAPER_INIT_CD = {"colmap": 1.02, "mast3r": 0.85}  # "Ours" (COLMAP cloud) / "Ours#" (MASt3R) [paper Table 1; method §0]
 PAPER_PGSR_CD = 2.38  # PGSR, the dense-view method, on the same 3 views [paper Table 1; method §0]
+PAPER_TNT_F1 = {5: 0.081, 10: 0.173, 20: 0.293}  # views -> mean F1 on TNT Barn, Caterpillar, Ignatius, Truck with a
+#                                                 MASt3R initialisation [paper Table 2; method §0]
 PAPER_EFFICIENCY = {"gpu": "RTX3090", "gpu_memory_gb": 3.0, "training_min": 10.0}  # [paper Table 3]
 
 
@@ -664,6 +726,18 @@ class CullConfig:
     sparserecon_min_faces: int = 500  # components of <= 500 faces are removed (min_len=500, then > 500) [eval §1.3]
     sparserecon_largest_first_scans: tuple = (24, 34, 38, 40, 82, 106, 110, 114, 118)  # [eval §1.3]
     default_protocol: str = "fatesgs"  # used wherever a number is produced without a choice (issue 6)
+
+
+@dataclass(frozen=True)
+class HeldoutConfig:
+    """PSNR and SSIM on views not trained on (novel views, what sparse-view papers compare) [issue 15]."""
+
+    # the test views of the DTU sparse-view split (pixelNeRF / RegNeRF: train 25 22 28 40 44 48 0 8 13,
+    # 15 views excluded for their background, these 25 tested)
+    dtu_test_views: tuple = (1, 2, 9, 10, 11, 12, 14, 15, 23, 24, 26, 27, 29, 30, 31, 32, 33, 34, 35, 41, 42, 43,
+                             45, 46, 47)
+    count: int = 7  # views evaluated, evenly spaced through the candidates: cheap, at the training resolution
+    ssim_sigma: float = 1.5  # 11x11 Gaussian window, sigma 1.5, as the training SSIM (3DGS)
 
 
 @dataclass(frozen=True)

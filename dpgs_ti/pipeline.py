@@ -4,7 +4,8 @@
     mesh.ply          TSDF mesh in the scene's world frame (millimetres for DTU-layout scenes)
     gaussians.ply     the trained Gaussians in the standard 3DGS layout, world frame
     metrics.json      settings, timings per stage, peak memory, final losses, Gaussian count,
-                      init and prior used, evaluation numbers (with their culling protocol)
+                      init and prior used, evaluation numbers (DTU Chamfer with its culling protocol,
+                      or TNT precision / recall / F-score at tau with the alignment used)
     config.json       the full resolved configuration
     previews/         per input view: render, depth, normal, confidence, propagated and abnormal-edge masks
     loss_curve.png    every loss term and PSNR over the iterations
@@ -24,7 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dpgs_ti import preflight
 from dpgs_ti.config import TrainConfig, as_dict
+from dpgs_ti.provenance import finite_or_none, provenance, run_settings, settings_changes, write_json_atomically
 
 DEFAULT_SCENE = "textured_object"
 DEFAULT_VIEWS = (22, 25, 28)  # DTU's small-overlap triple [method §1.1]
@@ -48,12 +51,20 @@ class RunOptions:
     # None = colmap-dense for a user's scene, auto (sparse SIFT) for the built-in default scene
     init: str | None = None
     dtu_gt: str | None = None  # SampleSet-layout ground truth; default: the scene folder if it has it
+    tnt_gt: str | None = None  # Tanks and Temples evaluation folder; default: in or beside a COLMAP scene folder
     resume: bool = False
     progress: bool = True
+    overwrite: bool = False  # replace another run's outputs in out_dir (else such a folder is refused)
+    resume_with_changes: bool = False  # resume although the settings differ from the checkpoint's
 
 
 class Interrupted(Exception):
-    """Raised after Ctrl-C once the checkpoint is safely written."""
+    """Raised after Ctrl-C (SIGINT) or SIGTERM once the checkpoint is safely written; ``signum``
+    is the signal (tools/run_scene.py exits with 128 + signum: 130, 143)."""
+
+    def __init__(self, message: str, signum: int = signal.SIGINT):
+        super().__init__(message)
+        self.signum = int(signum)
 
 
 def peak_memory_mb() -> float:
@@ -62,6 +73,28 @@ def peak_memory_mb() -> float:
 
 def _log(msg: str):
     print(msg, file=sys.stderr, flush=True)
+
+
+def with_defaults(opts: RunOptions) -> RunOptions:
+    """``opts`` with the defaults that depend on other options filled in (the initialisation)."""
+    if opts.init is None:
+        return dataclasses.replace(opts, init="auto" if opts.scene is None else "colmap-dense")
+    return opts
+
+
+def check_resume(opts: RunOptions, checkpoint: Path, settings: dict) -> list | None:
+    """Before any work: the checkpoint exists and was trained with ``settings``; else ValueError
+    naming the settings that differ (unless opts.resume_with_changes: then those are returned)."""
+    from dpgs_ti.io.checkpoint import read_meta
+
+    if not checkpoint.exists():
+        raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint}")
+    saved = read_meta(checkpoint)["extra"].get("settings")
+    changes = ["(the checkpoint records no settings)"] if saved is None else settings_changes(saved, settings)
+    if changes and not opts.resume_with_changes:
+        raise ValueError(f"--resume: {checkpoint} was trained with other settings: {'; '.join(changes)}. Resume "
+                         f"with the same settings, or give --resume-with-changes")
+    return changes or None
 
 
 # -- stage 1: the scene ---------------------------------------------------------------------------
@@ -133,7 +166,6 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
     """Load (or, for the default, generate) the scene at the training resolution, with its normal
     prior (choose_normal_prior). Fails before any training work with a message naming the bad input."""
     from scenes.colmap import is_colmap_folder
-    from scenes.load import load_scene
     from scenes.priors import attach_normal_priors
 
     if opts.scene is None:
@@ -142,9 +174,20 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
         width, height = cfg.resolution
         scene_root = out_dir / "scene"
         folder = scene_root / DEFAULT_SCENE
-        if not (folder / "scene.json").exists():
-            _log(f"generating the default synthetic scene '{DEFAULT_SCENE}' at {width}x{height} in {folder}")
-            make_scene(DEFAULT_SCENE, scene_root, width=width, height=height, seed=0)
+        info = folder / "scene.json"
+        # depth and normal maps only of the views trained on (the full set is 49 views' worth);
+        # a scene written earlier for other views is rewritten with theirs too
+        written = json.loads(info.read_text()).get("map_views", "all") if info.exists() else []
+        wanted = set(opts.views or DEFAULT_VIEWS)
+        if written != "all" and not wanted <= set(written):
+            map_views = sorted(wanted | set(written))
+            _log(f"generating the default synthetic scene '{DEFAULT_SCENE}' at {width}x{height} in {folder} "
+                 f"(about 20 s; depth and normal maps of the views {map_views} only, tools/make_scene.py writes "
+                 f"every view's)")
+            t = time.perf_counter()
+            make_scene(DEFAULT_SCENE, scene_root, width=width, height=height, seed=0, map_views=map_views,
+                       progress=_log)
+            _log(f"scene written in {time.perf_counter() - t:.0f} s")
     else:
         folder = Path(opts.scene)
         if not folder.is_dir():
@@ -158,6 +201,11 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
     scene, probe, downscale = load_training_views(folder, views, opts.n_views, cfg, normals)
     if len(scene.views) < 2:
         raise ValueError(f"scene {folder}: {len(scene.views)} view(s) selected; DP-GS needs at least 2")
+    preflight.check_scene(scene)
+    if opts.init not in (None, "colmap-dense") and str(opts.init).lower().endswith(".ply"):
+        from scenes.init_points import ply_points
+
+        preflight.check_initial_points(scene, ply_points(opts.init).xyz, opts.init)
     model_run = None
     if prior == "model":
         model_run = run_normal_model(opts, scene, probe, folder, out_dir)
@@ -190,6 +238,19 @@ def find_dtu_ground_truth(opts: RunOptions, scene, folder: Path):
     return None
 
 
+def find_tnt_ground_truth(opts: RunOptions, scene, folder: Path):
+    """The Tanks and Temples ground truth of a COLMAP scene (evaluation.tnt.find_tnt_ground_truth:
+    opts.tnt_gt, else in or beside the scene folder), else None."""
+    from dpgs_ti.evaluation import tnt
+
+    if scene.kind != "colmap":
+        if opts.tnt_gt:
+            raise ValueError(f"--tnt-gt {opts.tnt_gt}: scene {folder} is not a COLMAP scene; Tanks and Temples "
+                             f"ground truth is in the COLMAP frame")
+        return None
+    return tnt.find_tnt_ground_truth(folder, opts.tnt_gt)
+
+
 def median_depth_error(trainer, scene) -> float | None:
     """Median relative error |D - D_gt| / D_gt of the rendered depth over the ground-truth pixels
     (inside the masks when there are masks) of every input view, a pixel with alpha <= 0.5
@@ -206,44 +267,90 @@ def median_depth_error(trainer, scene) -> float | None:
     return float(np.median(np.concatenate(errors)))
 
 
+def load_heldout_views(folder: Path, scene, downscale: int) -> list:
+    """(View, training-frame camera) of the held-out views of a DTU-layout scene
+    (evaluation.views.choose_heldout_views), photos and masks only, at the training resolution;
+    [] for other layouts or when every view is trained on."""
+    from dpgs_ti.evaluation.views import choose_heldout_views
+    from scenes.dtu import IMAGE_SUFFIXES, is_dtu_folder
+    from scenes.load import load_scene
+
+    if not is_dtu_folder(folder):
+        return []
+    n_images = sum(1 for f in (folder / "image").iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+    picks = choose_heldout_views(n_images, [v.index for v in scene.views])
+    if not picks:
+        return []
+    heldout = load_scene(folder, views=picks, downscale=downscale, normals=None, ground_truth=False)
+    size = (scene.views[0].camera.width, scene.views[0].camera.height)
+    if not np.allclose(heldout.scale_mat, scene.scale_mat) or any(
+            (v.camera.width, v.camera.height) != size for v in heldout.views):
+        _log(f"held-out views {picks}: another scale_mat or image size than the training views; not evaluated")
+        return []
+    return list(zip(heldout.views, heldout.unit_cameras()))
+
+
 # -- stage 2: training with checkpoints -----------------------------------------------------------
-def _save(trainer, path: Path):
+def _save(trainer, path: Path, settings: dict | None):
     from dpgs_ti.io.checkpoint import save_checkpoint
 
-    save_checkpoint(path, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, trainer.state_extra())
+    extra = {**trainer.state_extra(), "settings": settings}
+    save_checkpoint(path, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, extra)
 
 
-def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress: bool):
-    """Run the remaining iterations; checkpoint on schedule, at the end, and on Ctrl-C."""
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C, and a scheduler's or timeout's stop
+
+
+def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress: bool, settings: dict | None = None):
+    """Run the remaining iterations; checkpoint on schedule, at the end, and on Ctrl-C or SIGTERM
+    (then raise Interrupted). ``settings`` (provenance.run_settings) go into the checkpoint, so that
+    a resume can tell whether it continues the same run."""
     from tqdm import tqdm
 
     interrupted = []
 
-    def on_sigint(signum, frame):
+    def on_stop(signum, frame):
         interrupted.append(signum)
 
-    previous = signal.signal(signal.SIGINT, on_sigint)
-    bar = tqdm(total=cfg.iterations, initial=trainer.iteration, disable=not progress, unit="it",
-               dynamic_ncols=True, file=sys.stderr)
+    previous = {signum: signal.signal(signum, on_stop) for signum in STOP_SIGNALS}
+    bar = None  # made after the first iteration, so that its rate and ETA leave out the compilation
+    latest_psnr = {}  # view -> PSNR of its latest iteration: the bar shows their mean, not one view's
+    active = {name for name, on in trainer.active_terms(trainer.iteration + 1).items() if on}
+    if trainer.iteration < cfg.iterations:
+        _log(f"iteration {trainer.iteration + 1} (compiles the training kernels); the progress bar starts after it")
     try:
         while trainer.iteration < cfg.iterations:
+            now = {name for name, on in trainer.active_terms(trainer.iteration + 1).items() if on}
+            if now - active:
+                (bar.write if bar else _log)(f"iteration {trainer.iteration + 1}: {', '.join(sorted(now - active))} "
+                                             f"on (the first use compiles its kernels)")
+            active = now
             record = trainer.step()
             losses = record.losses
-            bar.update(1)
-            terms = " ".join(f"{name} {losses[name]:.4g}" for name in ("rgb", "dp", "ds", "normal", "geo", "ncc")
-                             if name in losses)
-            bar.set_postfix_str(f"loss {losses['total']:.4f} {terms} psnr {losses['psnr']:.2f} G {record.gaussians}",
-                                refresh=False)
+            if bar is None:
+                _log(f"first iteration in {record.seconds:.1f} s")
+                bar = tqdm(total=cfg.iterations, initial=trainer.iteration, disable=not progress, unit="it",
+                           dynamic_ncols=True, file=sys.stderr)
+            else:
+                bar.update(1)
+            latest_psnr[record.view] = losses["psnr"]
+            terms = " ".join(f"{name} {value:.3g}" for name, value in losses.items() if name not in ("total", "psnr"))
+            psnr = np.mean(list(latest_psnr.values()))
+            bar.set_postfix_str(f"loss {losses['total']:.4f} = {terms} | psnr {psnr:.2f} (mean of {len(latest_psnr)} "
+                                f"views) G {record.gaussians}", refresh=False)
             if cfg.checkpoint_interval > 0 and trainer.iteration % cfg.checkpoint_interval == 0:
-                _save(trainer, checkpoint)
+                _save(trainer, checkpoint, settings)
             if interrupted:
-                _save(trainer, checkpoint)
-                raise Interrupted(f"interrupted at iteration {trainer.iteration}; checkpoint saved to {checkpoint} "
-                                  f"(continue with --resume)")
-        _save(trainer, checkpoint)
+                _save(trainer, checkpoint, settings)
+                name = signal.Signals(interrupted[0]).name
+                raise Interrupted(f"interrupted ({name}) at iteration {trainer.iteration}; checkpoint saved to "
+                                  f"{checkpoint} (continue with --resume)", interrupted[0])
+        _save(trainer, checkpoint, settings)
     finally:
-        bar.close()
-        signal.signal(signal.SIGINT, previous)
+        if bar is not None:
+            bar.close()
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 # -- stage 3: mesh --------------------------------------------------------------------------------
@@ -311,21 +418,28 @@ def write_previews(trainer, scene, folder: Path):
         depth = np.where(alpha > 0.5, d["depth"], np.nan)
         normal = d["normal"] / np.maximum(np.linalg.norm(d["normal"], axis=-1, keepdims=True), 1e-12)
         panels = [("photo", view.image, None), ("render", np.clip(d["color"], 0, 1), None),
-                  ("depth (unit sphere)", depth, "viridis"), ("normal", 0.5 - 0.5 * normal, None)]
-        for key, title in (("confidence_mask", "confidence > tau"), ("propagated_mask", "propagated mask"),
-                           ("abnormal_edges", "abnormal depth edges")):
+                  ("depth, unit sphere\n(white: alpha <= 0.5, no surface)", depth, "viridis"),
+                  ("normal (camera frame)", 0.5 - 0.5 * normal, None)]
+        for key, title in (("confidence_mask", "confidence > tau\n(white: anchor pixels)"),
+                           ("propagated_mask", "propagated depth\n(white: supervised by L_dp)"),
+                           ("abnormal_edges", "abnormal depth edges\n(white: smoothed by L_ds)")):
             if key in d:
                 panels.append((title, d[key].astype(float), "gray"))
         cols = 4
         rows = -(-len(panels) // cols)
-        fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.2 * rows))
+        # constrained layout keeps each title clear of the row above and leaves room for the colour bar
+        fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.6 * rows), layout="constrained")
         for ax in np.ravel(axes):
             ax.axis("off")
         for ax, (title, img, cmap) in zip(np.ravel(axes), panels):
-            ax.imshow(img, cmap=cmap)
-            ax.set_title(title)
+            shown = ax.imshow(img, cmap=cmap)
+            ax.axis("on")  # a frame without ticks: the image's extent stays visible around white pixels
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(title, fontsize=10)
+            if img is depth:
+                fig.colorbar(shown, ax=ax, shrink=0.8, label="z-depth (unit sphere)")
         fig.suptitle(f"view {view.name or view.index}")
-        fig.tight_layout()
         path = folder / f"view_{view.index:03d}.png"
         fig.savefig(path, dpi=80)
         plt.close(fig)
@@ -349,9 +463,15 @@ def plot_loss_curve(history, path: Path):
     ax.set_xlabel("iteration")
     ax.legend()
     ax.set_title("loss terms (weighted)")
-    ax2.plot(its, [r.losses["psnr"] for r in history.records], lw=0.8)
+    latest, running = {}, []
+    for r in history.records:
+        latest[r.view] = r.losses["psnr"]
+        running.append(np.mean(list(latest.values())))
+    ax2.plot(its, [r.losses["psnr"] for r in history.records], lw=0.5, alpha=0.4, label="the iteration's view")
+    ax2.plot(its, running, lw=1.2, label="mean over views (latest of each)")
     ax2.set_xlabel("iteration")
-    ax2.set_title("PSNR of the trained view (dB)")
+    ax2.legend()
+    ax2.set_title("PSNR of the training views (dB)")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -360,22 +480,26 @@ def plot_loss_curve(history, path: Path):
 # -- everything -----------------------------------------------------------------------------------
 def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     from dpgs_ti import arch
+    from dpgs_ti.evaluation.views import heldout_metrics
     from dpgs_ti.io.ply import write_gaussians_ply
     from dpgs_ti.io.ply import to_world
     from dpgs_ti.train import Trainer
-    from scenes.init_points import initial_points
+    from scenes.init_points import initial_points, thin_to_training_pixels
 
     out_dir = Path(opts.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     checkpoint = out_dir / "checkpoint.npz"
-    if opts.resume and not checkpoint.exists():
-        raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint}")
-    if opts.init is None:
-        opts = dataclasses.replace(opts, init="auto" if opts.scene is None else "colmap-dense")
+    opts = with_defaults(opts)
+    shaping = run_settings(opts, cfg)  # every setting that shapes the outputs (arch settings are below)
+    preflight.check_options(opts.views, opts.resume, opts.overwrite, opts.resume_with_changes, opts.init)
+    preflight.check_output_folder(out_dir, opts.resume, opts.overwrite)
+    resumed_changes = check_resume(opts, checkpoint, shaping) if opts.resume else None
+    if opts.resume:  # the run is unfinished again until its new metrics.json is in place
+        (out_dir / "metrics.json").unlink(missing_ok=True)
     timings = {}
     t = time.perf_counter()
     scene, folder = prepare_scene(opts, cfg, out_dir)
     gt = find_dtu_ground_truth(opts, scene, folder)
+    tnt_gt = find_tnt_ground_truth(opts, scene, folder)
     timings["load_s"] = time.perf_counter() - t
     settings = arch.settings()
     _log(f"scene {folder}: {len(scene.views)} views {[v.index for v in scene.views]} at "
@@ -384,14 +508,20 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
 
     t = time.perf_counter()
     if opts.init == "colmap-dense":
-        points = initial_points(scene, scene.meta["patchmatch"]["ply"])
+        points = thin_to_training_pixels(initial_points(scene, scene.meta["patchmatch"]["ply"]), scene,
+                                         cfg.init.dense_voxel_px)
         points.method = points.requested = "colmap-dense"
     else:
         points = initial_points(scene, opts.init, work_dir=out_dir / "init")
     timings["init_s"] = time.perf_counter() - t
+    preflight.check_initial_points(scene, points.xyz, points.requested)
+    thinning = points.stats.get("thinning")
     _log(f"initial points: {len(points)} from {points.method}"
-         + (f" (fell back: {points.fallback_reason})" if points.fallback_reason else ""))
+         + (f" (fell back: {points.fallback_reason})" if points.fallback_reason else "")
+         + (f" (thinned from {thinning['points_before']}: {thinning['rule']})" if thinning else ""))
 
+    _log("compiling the Taichi kernels: the first render and the first iteration take about 2 min on a cold "
+         "cache (~/.cache/taichi), seconds once cached")
     trainer = Trainer(scene, points.xyz, np.clip(points.rgb, 0, 1), cfg)
     if opts.resume:
         from dpgs_ti.io.checkpoint import load_checkpoint
@@ -404,9 +534,11 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     depth_error_initial = median_depth_error(trainer, scene)
     t = time.perf_counter()
     start_iteration = trainer.iteration
-    train_with_checkpoints(trainer, cfg, checkpoint, opts.progress)
+    train_with_checkpoints(trainer, cfg, checkpoint, opts.progress, shaping)
     timings["train_s"] = time.perf_counter() - t
     done = trainer.iteration - start_iteration
+    # the first iteration compiles the kernels: the speed a user waits for is the rest's
+    first_iteration_s = trainer.history.records[-done].seconds if done else None
 
     t = time.perf_counter()
     mesh = extract_mesh(trainer.render_view, trainer.cameras, scene, cfg)
@@ -415,10 +547,22 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     timings["mesh_s"] = time.perf_counter() - t
 
     evaluation = None
-    if gt is not None:
+    if gt is not None or tnt_gt is not None:
+        from dpgs_ti.evaluation.tnt import evaluate_tnt_mesh
+
         t = time.perf_counter()
-        evaluation = evaluate_mesh(mesh, scene, gt, cfg)
+        evaluation = evaluate_mesh(mesh, scene, gt, cfg) if gt is not None else evaluate_tnt_mesh(mesh, tnt_gt)
         timings["eval_s"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    heldout_views = load_heldout_views(folder, scene, scene.meta["training_downscale"])
+    heldout = heldout_metrics(lambda cam: trainer.render_view(0, camera=cam)["color"], heldout_views) \
+        if heldout_views else None
+    psnr_inputs = trainer.input_psnr()
+    _log(f"PSNR of the {len(psnr_inputs)} training views {np.mean(psnr_inputs):.2f} dB; "
+         + (f"{len(heldout['views'])} held-out views {heldout['views']}: PSNR {heldout['psnr']:.2f} dB, "
+            f"SSIM {heldout['ssim']:.3f}" if heldout else "no held-out views"))
+    timings["heldout_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
     write_previews(trainer, scene, out_dir / "previews")
@@ -429,17 +573,38 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     metrics = {
         "scene": str(folder), "views": [v.index for v in scene.views], "arch": settings.arch, "dtype": settings.dtype,
         "iterations": trainer.iteration, "iterations_per_second": done / timings["train_s"] if done else None,
+        "first_iteration_s": first_iteration_s,
         "timings": timings, "peak_memory_mb": peak_memory_mb(), "gaussians": trainer.store.count,
         "final_losses": last.losses if last else None, "init": {"method": points.method, "requested": points.requested,
                                                                  "fallback_reason": points.fallback_reason,
-                                                                 "points": len(points)},
-        "psnr_inputs": trainer.input_psnr(),
+                                                                 "points": len(points),
+                                                                 "thinning": points.stats.get("thinning")},
+        "psnr_inputs": psnr_inputs, "heldout": heldout,
         "depth_error_median": {"start": depth_error_initial, "final": median_depth_error(trainer, scene)},
         "scale_mat_center": scene.unit_center.tolist(), "scale_mat_radius": scene.unit_scale,
         "normal_prior": scene.meta["prior_used"], "normal_model": scene.meta["normal_model"],
         "mesh": {"vertices": len(mesh.vertices), "faces": len(mesh.faces)},
         "evaluation": evaluation, "densify_events": trainer.history.densify_events,
         "config": as_dict(trainer.cfg),  # as trained: with the resolution rule's conversions
+        "settings": shaping, "resumed_with_changes": resumed_changes,
+        "provenance": provenance(shaping),
     }
-    (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2, default=str))
+    metrics = finite_or_none(json.loads(json.dumps(metrics, default=str)))
+    write_run_report(out_dir, metrics)
+    write_json_atomically(out_dir / "metrics.json", metrics)  # last: its presence means the run is complete
     return metrics
+
+
+def write_run_report(out_dir: Path, metrics: dict) -> Path:
+    """report.html, with the error map (error_map.png) drawn first when the run has a DTU evaluation."""
+    from dpgs_ti.report import write_report
+
+    evaluation = metrics["evaluation"]
+    if evaluation and evaluation.get("kind") != "tnt" and evaluation.get("overall") is not None:
+        from dpgs_ti.benchmark.plots import error_map
+
+        error_map(out_dir, out_dir / "error_map.png", title=f"{Path(metrics['scene']).name}, views {metrics['views']}",
+                  metrics=metrics)
+    path = write_report(out_dir, metrics)
+    _log(f"report: {path}")
+    return path

@@ -24,6 +24,7 @@ import numpy as np
 import taichi as ti
 
 from dpgs_ti import arch
+from fields.zeroing import zero_first
 
 PARAMS = ("mean", "quat", "log_scale", "opacity", "sh")
 STATS = ("grad2d_accum", "absgrad2d_accum", "grad2d_count", "max_radius2d")
@@ -79,6 +80,15 @@ class GaussianStore:
         self._tree = builder.finalize()
         self.capacity = capacity
         return old
+
+    @property
+    def tree_id(self) -> int:
+        return self._tree.id
+
+    def clear_gradients(self):
+        """Zero the parameters' gradients of the live Gaussians (the rest is never read)."""
+        for f in self.params.values():
+            zero_first(f.grad, self.count)
 
     def __getattr__(self, name):
         # store.mean, store.quat, ... are the parameter fields

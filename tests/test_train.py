@@ -5,8 +5,11 @@ Few Trainers are built on purpose: each new set of fields compiles every kernel 
 """
 
 import dataclasses
+import importlib.util
 import json
+import re
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,13 +31,12 @@ def tiny_config(**overrides):
 
 
 @pytest.fixture(scope="module")
-def tiny_scene(tmp_path_factory):
+def tiny_scene(tmp_path_factory, tiny_scene_folder):
     from scenes.init_points import InitialPoints, ply_points, write_ply
     from scenes.load import load_scene
-    from scenes.synthetic import make_scene
 
     root = tmp_path_factory.mktemp("scene")
-    folder = make_scene("textured_object", root, width=WIDTH, height=HEIGHT, seed=0)
+    folder = tiny_scene_folder  # WIDTH x HEIGHT
     points = ply_points(folder / "points_gt.ply")
     pick = np.random.default_rng(0).choice(len(points), size=400, replace=False)
     init = InitialPoints(points.xyz[pick], np.clip(points.rgb[pick], 0, 1), "ply", "ply")
@@ -85,6 +87,64 @@ def test_run_scene_writes_outputs_that_load(finished_run):
     assert read_meta(out / "checkpoint.npz")["iteration"] == ITERATIONS
 
 
+def test_held_out_views_and_the_report(finished_run):
+    """7 views of the DTU test split, never trained on, each rendered well above the PSNR of its
+    photo's mean colour (measured 6-9 dB above it: a wrong camera or image would not be); one
+    report.html with every figure embedded and no network asset."""
+    from scenes.imageio import read_image
+
+    out, metrics = finished_run
+    held = metrics["heldout"]
+    assert held["views"] == [1, 11, 23, 29, 33, 42, 47] and [v["view"] for v in held["per_view"]] == held["views"]
+    for v in held["per_view"]:
+        photo = read_image(Path(metrics["scene"]) / "image" / f"{v['view']:06d}.png")
+        flat = -10 * np.log10(np.mean((photo - photo.reshape(-1, 3).mean(axis=0)) ** 2))
+        assert v["psnr"] > flat + 4.0 and 0.2 < v["ssim"] < 1.0, (v, flat)
+    assert held["psnr"] == pytest.approx(np.mean([v["psnr"] for v in held["per_view"]]), rel=1e-12)
+    page = (out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == 1 + 1 + 3  # loss curve, error map, 3 previews
+    assert not re.search(r'(src|href)="(?!data:)', page) and "<script" not in page  # nothing to fetch
+    assert f"{held['psnr']:.2f} dB / {held['ssim']:.3f}" in page
+    assert f"{metrics['evaluation']['overall']:.3f} mm" in page
+    assert (out / "error_map.png").stat().st_size > 0
+
+
+def test_a_scene_with_fewer_maps_has_the_same_maps(tiny_scene, tmp_path):
+    """map_views writes depth and normal maps of those views only, identical to the full scene's."""
+    from scenes.synthetic import make_scene
+
+    full = tiny_scene[0]
+    lean = make_scene("textured_object", tmp_path, width=WIDTH, height=HEIGHT, seed=0, map_views=[22, 25, 28])
+    for sub in ("depth", "normal_gt", "normal", "normal_medium", "normal_coarse"):
+        names = sorted(f.name for f in (lean / sub).iterdir())
+        assert names == ["000022.npy", "000025.npy", "000028.npy"], sub
+        for name in names:
+            np.testing.assert_array_equal(np.load(lean / sub / name), np.load(full / sub / name))
+    assert len(list((lean / "image").iterdir())) == 49
+    np.testing.assert_array_equal(trimesh.load(lean / "points_gt.ply").vertices,
+                                  trimesh.load(full / "points_gt.ply").vertices)
+
+
+def test_metrics_carry_the_settings_hash_of_the_same_command(finished_run, tiny_scene):
+    import taichi
+
+    from dpgs_ti.benchmark.runner import command_settings_hash, metrics_match
+
+    out, metrics = finished_run
+    folder, _, _, init_path = tiny_scene
+    command = ["python", "tools/run_scene.py", str(folder), "--init", str(init_path), "--iters", str(ITERATIONS),
+               "--set", f"resolution=[{WIDTH},{HEIGHT}]", "--set", "gaussians.initial_capacity=2048",
+               "--out", "elsewhere", "--no-progress"]  # the run of finished_run as a command line
+    saved = json.loads((out / "metrics.json").read_text())
+    assert saved["provenance"]["settings_hash"] == command_settings_hash(command)
+    assert metrics_match(out, command) and not metrics_match(out, command + ["--no-ds"])
+    assert saved["settings"]["run"]["init"] == str(init_path) and saved["settings"]["train"]["iterations"] == ITERATIONS
+    assert saved["provenance"]["packages"]["taichi"] == ".".join(map(str, taichi.__version__))
+    commit = saved["provenance"]["git"]["commit"]
+    assert commit is None or len(commit) == 40
+    assert not list(out.glob(".metrics.json-*"))  # the atomic write left no temporary file
+
+
 @pytest.fixture(scope="module")
 def trainer(tiny_scene):
     from dpgs_ti.train import Trainer
@@ -96,26 +156,84 @@ def trainer(tiny_scene):
                                                           densify={"until_iter": 40, "opacity_decay_until_iter": 40}))
 
 
-def test_resumed_run_ends_with_the_same_gaussians(trainer, tmp_path):
-    from dpgs_ti.io.checkpoint import load_checkpoint, save_checkpoint
+def test_run_stopped_by_sigterm_resumes_to_the_same_gaussians(trainer, tmp_path, monkeypatch):
+    """SIGTERM (a scheduler, timeout) half-way through training: the loop checkpoints and raises
+    Interrupted; training on from that checkpoint ends with the Gaussians of an uninterrupted run."""
+    import os
+    import signal
 
-    for _ in range(20):
-        trainer.step()
-    path = tmp_path / "checkpoint.npz"
-    save_checkpoint(path, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, trainer.state_extra())
-    for _ in range(20):
+    from dpgs_ti import arch
+    from dpgs_ti.io.checkpoint import load_checkpoint, read_meta, save_checkpoint
+    from dpgs_ti.pipeline import Interrupted, train_with_checkpoints
+
+    start = tmp_path / "start.npz"
+    save_checkpoint(start, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, trainer.state_extra())
+    first = trainer.iteration
+    for _ in range(40):
         trainer.step()
     straight = trainer.store.get_params()
     assert trainer.history.densify_events  # densification ran in the second half, so it is covered too
-    state = load_checkpoint(path, trainer.store)
+
+    state = load_checkpoint(start, trainer.store)
     trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
-    assert trainer.iteration == 20 and len(trainer.history.records) == 20
-    for _ in range(20):
-        trainer.step()
+    step = trainer.step
+
+    def step_then_terminate():
+        record = step()
+        if trainer.iteration == first + 20:
+            os.kill(os.getpid(), signal.SIGTERM)  # delivered to this process, as a scheduler sends it
+        return record
+
+    monkeypatch.setattr(trainer, "step", step_then_terminate)
+    cfg = dataclasses.replace(trainer.cfg, iterations=first + 40)
+    path = tmp_path / "checkpoint.npz"
+    settings = {"train": {"iterations": cfg.iterations}}
+    with pytest.raises(Interrupted, match="SIGTERM") as stopped:
+        train_with_checkpoints(trainer, cfg, path, progress=False, settings=settings)
+    assert stopped.value.signum == signal.SIGTERM and signal.getsignal(signal.SIGTERM) is not None
+    meta = read_meta(path)
+    assert meta["iteration"] == first + 20 and meta["extra"]["settings"] == settings
+    monkeypatch.setattr(trainer, "step", step)
+
+    state = load_checkpoint(path, trainer.store)  # the resume, as run_scene --resume does it
+    trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
+    assert trainer.iteration == first + 20 and len(trainer.history.records) == first + 20
+    train_with_checkpoints(trainer, cfg, path, progress=False, settings=settings)
     resumed = trainer.store.get_params()
-    assert len(resumed["mean"]) == len(straight["mean"])
+    assert trainer.iteration == first + 40 and len(resumed["mean"]) == len(straight["mean"])
     for key in straight:
-        np.testing.assert_allclose(resumed[key], straight[key], rtol=1e-7, atol=1e-9, err_msg=key)
+        if arch.settings().arch == "cpu":  # the same seed twice is bit-identical on the CPU (README "Determinism")
+            np.testing.assert_array_equal(resumed[key], straight[key], err_msg=key)
+        else:  # GPU float atomics add in thread order
+            np.testing.assert_allclose(resumed[key], straight[key], rtol=1e-7, atol=1e-9, err_msg=key)
+
+
+def test_clearing_only_live_gradients_matches_the_tapes_full_clearing(trainer, tmp_path, monkeypatch):
+    """Trainer.clear_gradients zeroes the store's and projections' gradients of the live Gaussians
+    only: with garbage in every gradient beforehand, a step updates the Gaussians exactly as a step
+    after Taichi's own clearing of every gradient (ti.ad.clear_all_gradients) does."""
+    import taichi as ti
+
+    from dpgs_ti.io.checkpoint import load_checkpoint, save_checkpoint
+
+    start = tmp_path / "start.npz"
+    save_checkpoint(start, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, trainer.state_extra())
+
+    def step_from_start():
+        state = load_checkpoint(start, trainer.store)
+        trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
+        for f in [*trainer.store.params.values(), *(getattr(trainer.renderer.proj, k) for k in
+                                                    ("mean2d", "conic", "opacity", "color", "normal", "dist"))]:
+            f.grad.from_numpy(np.full(f.grad.to_numpy().shape, 1e3))
+        trainer.step()
+        return trainer.store.get_params()
+
+    live_only = step_from_start()
+    with monkeypatch.context() as m:
+        m.setattr(trainer, "clear_gradients", ti.ad.clear_all_gradients)
+        full = step_from_start()
+    for key in full:
+        np.testing.assert_array_equal(live_only[key], full[key], err_msg=key)
 
 
 @pytest.mark.parametrize("switch,term", [("use_dp", "dp"), ("use_ds", "ds"), ("use_normal_prior", "normal")])
@@ -211,6 +329,19 @@ def test_remesh_reproduces_the_run_then_changes_only_the_mesh(finished_run, tmp_
     assert largest["config"]["tsdf"]["keep_components"] == 1
     assert json.loads((run / "metrics.json").read_text())["remeshed"]["changes"] == {"keep_components": 1,
                                                                                     "min_component_faces": 1}
+    # a run whose metrics.json has no evaluation (no ground truth, or GT given only to remesh): new figures only
+    metrics = json.loads((run / "metrics.json").read_text())
+    metrics["evaluation"] = None
+    metrics.pop("remeshed")
+    (run / "metrics.json").write_text(json.dumps(metrics))
+    again = remesh_run(run, {}, cache=cache)
+    tool_path = Path(__file__).parents[1] / "tools" / "remesh_run.py"
+    spec = importlib.util.spec_from_file_location("remesh_run_cli", tool_path)
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    assert tool.summary(again) == (f"{again['mesh']['faces']} faces: overall {again['evaluation']['overall']:.3f} mm "
+                                   f"(accuracy {again['evaluation']['accuracy']:.3f}, completeness "
+                                   f"{again['evaluation']['completeness']:.3f})")
     (run / "checkpoint.npz").unlink()
     with pytest.raises(FileNotFoundError, match="checkpoint.npz"):
         remesh_run(run, {}, cache=cache)

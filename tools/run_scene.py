@@ -4,16 +4,19 @@
     python tools/run_scene.py SCENE_DIR --views 22,25,28 --preset paper --out out/scan24
     python tools/run_scene.py COLMAP_DIR --n-views 10 --init colmap
 
-Outputs (mesh.ply, gaussians.ply, metrics.json, previews/, loss_curve.png, config.json, checkpoint.npz)
-go to --out. Ctrl-C saves a checkpoint; --resume continues from it.
+Outputs (report.html, mesh.ply, gaussians.ply, metrics.json, previews/, loss_curve.png, config.json,
+checkpoint.npz) go to --out (default out/run). Ctrl-C or SIGTERM saves a checkpoint (exit 130 / 143);
+--resume continues from it. A folder holding another run's outputs is refused unless --resume or
+--overwrite.
 """
 
 import argparse
-import json
 import os
+import signal
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "false")  # the arch line below names the version
 
 from dpgs_ti.config import NORMAL_MODEL_PRESETS, PRESETS  # noqa: E402
 
@@ -26,24 +29,26 @@ def parse_views(text):
 
 
 def parse_setting(text):
-    """"KEY=VALUE" -> (KEY, VALUE), the value read as JSON when it is JSON (numbers, [616, 1064],
-    true), else kept as a string ("+x-y-z")."""
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    """"KEY=VALUE" -> (KEY, VALUE) (dpgs_ti.config.parse_setting), as an argparse type."""
+    from dpgs_ti.config import parse_setting as parse
+
     try:
-        return key, json.loads(value)
-    except json.JSONDecodeError:
-        return key, value
+        return parse(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
 
 
-def main(argv=None):
+def parse_run(argv=None):
+    """(arguments, RunOptions, TrainConfig) of a run_scene command line (argv without the program).
+    Bad flags and settings end it with a usage error (SystemExit 2), before any work."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("scene", nargs="?", help="DTU-layout or COLMAP scene folder (default: built-in synthetic scene)")
     p.add_argument("--views", type=parse_views, help="DTU view indices (default 22,25,28)")
     p.add_argument("--n-views", type=int, help="COLMAP scenes: that many uniformly sampled views")
-    p.add_argument("--preset", default="quick", choices=sorted(PRESETS))
-    p.add_argument("--iters", type=int, help="training iterations (every schedule scales with it)")
+    p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
+                   help="settings preset, dpgs_ti/config.py PRESETS (default: %(default)s: 2000 iterations at 400x300)")
+    p.add_argument("--iters", type=int, help="training iterations, every schedule scaled with it (default: the "
+                                             "preset's)")
     p.add_argument("--set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE", dest="settings",
                    help="any TrainConfig setting by its dotted name, the value as JSON, e.g. confidence.tau=0.7 or "
                         "propagation.iterations=4 (repeatable; applied after the other flags)")
@@ -55,17 +60,25 @@ def main(argv=None):
                         "used instead of the scene's own normal/ folder, since you asked for it; not with "
                         "--normals. Its maps are cached in SCENE/dpgs_cache/normal_model/")
     p.add_argument("--normal-model-preset", default="generic", choices=list(NORMAL_MODEL_PRESETS),
-                   help="the estimator's input/output conventions (dpgs_ti/config.py NORMAL_MODEL_PRESETS)")
+                   help="the estimator's input/output conventions (dpgs_ti/config.py NORMAL_MODEL_PRESETS; "
+                        "default: %(default)s)")
     p.add_argument("--normal-model-set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE",
                    help="a NormalModelConfig setting over the preset, e.g. input_size=[480,640] or axes=+x-y-z "
                         "(repeatable)")
     p.add_argument("--init", default=None,
-                   help="colmap-dense (PatchMatch fusion; default for a given scene) | colmap (sparse SIFT; "
-                        "default for the built-in scene) | random | auto (colmap, else random, loudly) | PATH.ply")
+                   help="colmap-dense (PatchMatch fusion thinned to the training resolution; default for a given "
+                        "scene) | colmap (sparse SIFT) | random | auto (colmap, else random, loudly; default for the "
+                        "built-in scene) | PATH.ply")
     p.add_argument("--dtu-gt", help="DTU SampleSet folder (Points/stl, ObsMask) for the evaluation")
-    p.add_argument("--out", default="out/run", help="output folder")
-    p.add_argument("--seed", type=int, help="random seed")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz")
+    p.add_argument("--tnt-gt", help="Tanks and Temples evaluation folder (<S>.ply, <S>.json, <S>_trans.txt, "
+                                    "<S>_COLMAP_SfM.log) of a COLMAP scene (default: in or beside the scene folder)")
+    p.add_argument("--out", default="out/run", help="output folder (default: %(default)s)")
+    p.add_argument("--seed", type=int, help="random seed (default: the preset's, 22 as in PGSR)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz (with the same settings)")
+    p.add_argument("--resume-with-changes", action="store_true",
+                   help="with --resume: continue although settings differ from the checkpoint's (they are listed "
+                        "in metrics.json)")
+    p.add_argument("--overwrite", action="store_true", help="replace the outputs of another run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     ablation = p.add_argument_group("ablations (the paper's Table 4) and the PGSR-style baseline")
     ablation.add_argument("--no-normal-loss", action="store_true", help="drop L_normal")
@@ -76,9 +89,8 @@ def main(argv=None):
                           help="PGSR's geometric + NCC multi-view losses (the benchmark's baseline; use with --no-dp)")
     args = p.parse_args(argv)
 
-    from dpgs_ti import arch
     from dpgs_ti.config import dotted_overrides, resolve
-    from dpgs_ti.pipeline import Interrupted, RunOptions, run_scene
+    from dpgs_ti.pipeline import RunOptions
 
     overrides = {}
     if args.iters is not None:
@@ -112,28 +124,55 @@ def main(argv=None):
             check_config(normal_model_preset(args.normal_model_preset, dict(args.normal_model_set)))
         except ValueError as err:
             p.error(str(err))
-    arch.init(arch=args.arch)
     opts = RunOptions(scene=args.scene, out_dir=args.out, views=args.views, n_views=args.n_views,
                       normals=args.normals, normal_model=args.normal_model,
                       normal_model_preset=args.normal_model_preset,
                       normal_model_overrides=dict(args.normal_model_set), init=args.init, dtu_gt=args.dtu_gt,
-                      resume=args.resume,
+                      tnt_gt=args.tnt_gt,
+                      resume=args.resume, overwrite=args.overwrite, resume_with_changes=args.resume_with_changes,
                       progress=not args.no_progress)
+    return args, opts, cfg
+
+
+def on_sigterm(signum, frame):
+    """SIGTERM outside training (which checkpoints and raises Interrupted itself): stop as Ctrl-C does."""
+    from dpgs_ti.pipeline import Interrupted
+
+    raise Interrupted("terminated (SIGTERM) outside training; this stage leaves no checkpoint", signum)
+
+
+def main(argv=None):
+    args, opts, cfg = parse_run(argv)
+    from dpgs_ti import arch
+    from dpgs_ti.pipeline import Interrupted, run_scene
+
+    print(arch.init(arch=args.arch).describe(), file=sys.stderr, flush=True)
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:
         metrics = run_scene(opts, cfg)
     except Interrupted as stop:
         print(stop, file=sys.stderr)
-        return 130
+        return 128 + stop.signum  # 130 after Ctrl-C, 143 after SIGTERM (the shell's convention)
     except (FileNotFoundError, ModuleNotFoundError, ValueError, IndexError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     ev = metrics["evaluation"]
     print(f"done: {metrics['iterations']} iterations, {metrics['gaussians']} Gaussians, "
           f"{metrics['timings']['train_s']:.0f} s training, peak memory {metrics['peak_memory_mb']:.0f} MB")
-    if ev:
+    held = metrics["heldout"]
+    print(f"PSNR: training views {sum(metrics['psnr_inputs']) / len(metrics['psnr_inputs']):.2f} dB"
+          + (f"; held-out views {held['views']} {held['psnr']:.2f} dB, SSIM {held['ssim']:.3f}" if held else
+             "; no held-out views"))
+    if ev and ev.get("kind") == "tnt":
+        from dpgs_ti.evaluation.tnt import summary_line
+
+        print(summary_line(ev))
+    elif ev and ev.get("overall") is not None:
         print(f"DTU Chamfer ({ev['protocol']} culling): accuracy {ev['accuracy']:.3f} mm, completeness "
               f"{ev['completeness']:.3f} mm, overall {ev['overall']:.3f} mm")
-    print(f"outputs in {opts.out_dir}: mesh.ply gaussians.ply metrics.json previews/ loss_curve.png")
+    print(f"outputs in {opts.out_dir}: report.html mesh.ply gaussians.ply metrics.json previews/ loss_curve.png")
     return 0
 
 
