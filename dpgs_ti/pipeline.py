@@ -361,6 +361,9 @@ def extract_mesh(render_view, cameras, scene, cfg: TrainConfig):
     cameras: the views' unit-frame cameras."""
     from dpgs_ti.mesh import extract_mesh as marching_cubes
     from dpgs_ti.mesh import fuse_tsdf
+    from dpgs_ti.resolution import apply_pixel_rule
+
+    tsdf = apply_pixel_rule(cfg, cameras).tsdf  # voxel and truncation for these cameras
 
     depths, colors = [], []
     for v in range(len(cameras)):
@@ -368,8 +371,8 @@ def extract_mesh(render_view, cameras, scene, cfg: TrainConfig):
         depths.append(np.where(out["alpha"] > 0.5, out["depth"], 0.0))
         colors.append(np.clip(out["color"], 0.0, 1.0))
     masks = [view.mask for view in scene.views] if all(view.mask is not None for view in scene.views) else None
-    volume = fuse_tsdf(depths, cameras, colors=colors, masks=masks, cfg=cfg.tsdf)
-    mesh = marching_cubes(volume, cfg.tsdf)
+    volume = fuse_tsdf(depths, cameras, colors=colors, masks=masks, cfg=tsdf)
+    mesh = marching_cubes(volume, tsdf)
     # mesh.ply stores float32 vertices: round to them, so that the evaluation here and any later
     # evaluation of the file see the same mesh (the evaluator's thinning is not continuous)
     mesh.vertices = scene.to_world(mesh.vertices).astype(np.float32).astype(np.float64)
@@ -582,7 +585,8 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         "normal_prior": scene.meta["prior_used"], "normal_model": scene.meta["normal_model"],
         "mesh": {"vertices": len(mesh.vertices), "faces": len(mesh.faces)},
         "evaluation": evaluation, "densify_events": trainer.history.densify_events,
-        "config": as_dict(cfg), "settings": shaping, "resumed_with_changes": resumed_changes,
+        "config": as_dict(trainer.cfg),  # as trained: with the resolution rule's conversions
+        "settings": shaping, "resumed_with_changes": resumed_changes,
         "provenance": provenance(shaping),
     }
     metrics = finite_or_none(json.loads(json.dumps(metrics, default=str)))

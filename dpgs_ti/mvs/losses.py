@@ -18,21 +18,34 @@ from dpgs_ti.mvs.priors import ViewPriors, check_view
 from dpgs_ti.mvs.propagation import DepthPropagation
 
 
+@ti.ad.no_grad
 @ti.kernel
-def _depth_propagation_l1(depth: ti.template(), rs: ti.i32, target: ti.template(), mask: ti.template(),
-                          ts: ti.i32, n_masked: ti.template(), height: ti.i32, width: ti.i32, weight: float,
-                          loss: ti.template()):
+def _count_supervised(alpha: ti.template(), rs: ti.i32, mask: ti.template(), ts: ti.i32, min_alpha: float,
+                      height: ti.i32, width: ti.i32, count: ti.template()):
     for y, x in ti.ndrange(height, width):
-        if mask[ts, y, x] != 0:
-            loss[None] += weight * ti.abs(depth[rs, y, x] - target[ts, y, x]) / ti.max(n_masked[None], 1)
+        if mask[ts, y, x] != 0 and alpha[rs, y, x] > min_alpha:
+            count[None] += 1
 
 
-def add_depth_propagation_loss(frame, prop: DepthPropagation, loss, weight: float = 1.0, ref_slot: int = 0):
-    """loss += weight * L_dp, L_dp = sum_M |D - d_hat| / max(sum M, 1) (scene units) with D =
-    frame.depth[ref_slot] and (d_hat, M) the last ``prop.run``; gradient into frame.depth.grad."""
+@ti.kernel
+def _depth_propagation_l1(depth: ti.template(), alpha: ti.template(), rs: ti.i32, target: ti.template(),
+                          mask: ti.template(), ts: ti.i32, min_alpha: float, count: ti.template(), height: ti.i32,
+                          width: ti.i32, weight: float, loss: ti.template()):
+    for y, x in ti.ndrange(height, width):
+        if mask[ts, y, x] != 0 and alpha[rs, y, x] > min_alpha:
+            loss[None] += weight * ti.abs(depth[rs, y, x] - target[ts, y, x]) / ti.max(count[None], 1)
+
+
+def add_depth_propagation_loss(frame, prop: DepthPropagation, loss, weight: float = 1.0, ref_slot: int = 0,
+                               min_alpha: float = 0.0):
+    """loss += weight * L_dp, L_dp = sum_S |D - d_hat| / max(sum S, 1) (scene units) with D =
+    frame.depth[ref_slot], (d_hat, M) the last ``prop.run`` and S = M and alpha > min_alpha (0: S =
+    M, as published); gradient into frame.depth.grad."""
     h, w = prop.size
-    _depth_propagation_l1(frame.depth, ref_slot, prop.depth, prop.mask, prop.final, prop.n_masked, h, w,
-                          weight, loss)
+    prop.n_supervised[None] = 0
+    _count_supervised(frame.alpha, ref_slot, prop.mask, prop.final, min_alpha, h, w, prop.n_supervised)
+    _depth_propagation_l1(frame.depth, frame.alpha, ref_slot, prop.depth, prop.mask, prop.final, min_alpha,
+                          prop.n_supervised, h, w, weight, loss)
 
 
 @ti.kernel
@@ -62,17 +75,18 @@ def add_edge_smoothing_loss(frame, edges: AbnormalEdges, priors: ViewPriors, cam
 
 
 @ti.func
-def _normal_is_supported(normal: ti.template(), alpha: ti.template(), s: ti.i32, y: ti.i32, x: ti.i32,
-                         min_alpha) -> bool:
-    return (alpha[s, y, x] > min_alpha) & (normal[s, y, x].norm_sqr() > 1e-20)
+def _normal_is_supported(normal: ti.template(), alpha: ti.template(), s: ti.i32, prior: ti.template(),
+                         view: ti.i32, y: ti.i32, x: ti.i32, min_alpha) -> bool:
+    # a zero prior vector means "no prior here" (ViewPriors): such a pixel carries no L_normal
+    return (alpha[s, y, x] > min_alpha) & (normal[s, y, x].norm_sqr() > 1e-20) & (prior[view, y, x].norm_sqr() > 0.25)
 
 
 @ti.ad.no_grad
 @ti.kernel
-def _count_supported(normal: ti.template(), alpha: ti.template(), rs: ti.i32, height: ti.i32, width: ti.i32,
-                     min_alpha: float, count: ti.template()):
+def _count_supported(normal: ti.template(), alpha: ti.template(), rs: ti.i32, prior: ti.template(), view: ti.i32,
+                     height: ti.i32, width: ti.i32, min_alpha: float, count: ti.template()):
     for y, x in ti.ndrange(height, width):
-        count[None] += ti.cast(_normal_is_supported(normal, alpha, rs, y, x, min_alpha), ti.i32)
+        count[None] += ti.cast(_normal_is_supported(normal, alpha, rs, prior, view, y, x, min_alpha), ti.i32)
 
 
 @ti.kernel
@@ -80,15 +94,15 @@ def _normal_prior_l1(normal: ti.template(), alpha: ti.template(), rs: ti.i32, pr
                      height: ti.i32, width: ti.i32, min_alpha: float, count: ti.template(), weight: float,
                      loss: ti.template()):
     for y, x in ti.ndrange(height, width):
-        if _normal_is_supported(normal, alpha, rs, y, x, min_alpha):
+        if _normal_is_supported(normal, alpha, rs, prior, view, y, x, min_alpha):
             n = normal[rs, y, x]
             diff = n / n.norm() - prior[view, y, x]
             loss[None] += weight * (ti.abs(diff[0]) + ti.abs(diff[1]) + ti.abs(diff[2])) / (3 * ti.max(count[None], 1))
 
 
 class NormalPriorLoss:
-    """loss += weight * L_normal, L_normal = mean over pixels with alpha > min_alpha and over the
-    3 channels of |N/|N| - n_prior|, N = frame.normal[ref_slot] (camera frame); gradient into
+    """loss += weight * L_normal, L_normal = mean over pixels with alpha > min_alpha and a prior (a
+    zero prior vector marks a pixel without one) and over the 3 channels of |N/|N| - n_prior|, N = frame.normal[ref_slot] (camera frame); gradient into
     frame.normal.grad. Owns the 0-D pixel counter; ``add`` runs inside the Tape after the render."""
 
     def __init__(self, min_alpha: float):
@@ -100,6 +114,6 @@ class NormalPriorLoss:
         check_view("L_normal", camera, view, priors, frame, ref_slot)
         h, w = camera.height, camera.width
         self.count[None] = 0
-        _count_supported(frame.normal, frame.alpha, ref_slot, h, w, self.min_alpha, self.count)
+        _count_supported(frame.normal, frame.alpha, ref_slot, priors.normal, view, h, w, self.min_alpha, self.count)
         _normal_prior_l1(frame.normal, frame.alpha, ref_slot, priors.normal, view, h, w, self.min_alpha, self.count,
                          weight, loss)
