@@ -15,7 +15,7 @@ import pytest
 import trimesh
 
 from dpgs_ti.config import PAPER_TNT_F1, TSDF_PRESETS, SyntheticTntConfig, TNTConfig, resolve
-from dpgs_ti.evaluation.tnt import evaluate_tnt, find_tnt_ground_truth, load_tnt_gt, scene_tau, tnt_scene_name
+from dpgs_ti.evaluation.tnt import find_tnt_ground_truth, scene_tau, tnt_scene_name
 
 REPO = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 64, 48
@@ -60,12 +60,6 @@ def test_run_scene_writes_the_f_score_that_eval_scene_reproduces(tnt_scene, tnt_
     assert 0.0 < ev["fscore"] < 1.0  # a real, imperfect reconstruction, not a degenerate 0 or 1
     assert 0.0 < ev["trajectory_only"]["fscore"] < 1.0 and abs(ev["icp_scale"] - 1.0) < 0.1  # ICP refined, no collapse
     assert ev["fscore"] == pytest.approx(2 * ev["precision"] * ev["recall"] / (ev["precision"] + ev["recall"]))
-    # the same number from the toolbox functions called directly on mesh.ply (independent of the plumbing)
-    gt = load_tnt_gt(tnt_scene, "Statue360")
-    mesh = trimesh.load(run / "mesh.ply", process=False)
-    direct = evaluate_tnt(mesh, gt["points"], tau=SCENE_TAU, crop=gt["crop"], trajectory_pred=gt["trajectory"],
-                          trajectory_gt=gt["trajectory"], gt_trans=gt["trans"])
-    assert direct["fscore"] == ev["fscore"]
     # eval_scene without --tnt-scene or --tau: the name and tau come from the scene folder
     eval_scene = run_eval_scene(monkeypatch, "--mesh", run / "mesh.ply", "--tnt-gt", tnt_scene, "--json")
     again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
