@@ -1,5 +1,5 @@
 """tools/gpu_check.sh --dry-run: the prepared GPU script's every step, on the CPU at smoke-test sizes
-(one subprocess; its benchmarks compile float32 kernels of their own)."""
+(one subprocess; its two benchmarks compile float32 kernels of their own, several minutes of CI)."""
 
 import json
 import os
@@ -19,11 +19,9 @@ def test_gpu_check_dry_run_writes_every_result(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["arch"] == "cpu" and summary["dry_run"] and summary["tests_exit_code"] == 0
     assert "passed" in (out / "tests.log").read_text()
-    render = summary["bench_render"]["configs"]
-    assert {r["variant"] for r in render} == {"auto/snug", "auto/rect"}
-    snug, rect = sorted(render, key=lambda r: r["variant"] != "auto/snug")
-    assert snug["pairs_blended"] == rect["pairs_blended"] > 0
-    assert snug["pairs_visited"] <= rect["pairs_visited"]
+    (render,) = summary["bench_render"]["configs"]
+    assert render["variant"] == "auto" and render["tile_cull"] == "snug"
+    assert 0 < render["pairs_blended"] <= render["pairs_visited"] and render["forward_ms"] > 0
     train = summary["bench_train"]["small"]
     assert train["preset"] == "small" and train["iteration_ms"] > 0 and train["gaussians"] > 0
     assert {"render", "render_neighbour", "confidence", "propagation", "edges", "losses", "backward",

@@ -35,7 +35,7 @@ mkdir -p "$work"
 if [ "$dry_run" = 1 ]; then
   arch=cpu
   tests=(tests/test_binning.py -k "device_sort")
-  render_args=(--configs tiny --runs 1 --variants auto/snug,auto/rect)
+  render_args=(--configs tiny --runs 1 --variants auto)  # one renderer: each compiles for minutes
   presets=(small)
   train_args=(--runs 1 --gaussians 2000)
 else
