@@ -98,9 +98,9 @@ def main():
         sys.exit(f"error: preset {args.preset}: terms {missing} are switched off; nothing to benchmark")
 
     def run(count):
-        """Wall seconds of ``count`` iterations, densifying ones apart."""
+        """Wall seconds of ``count`` iterations without densification, and of those with it."""
         plain, densifying = [], []
-        for _ in range(count):
+        while len(plain) < count:
             fires = densify_due(trainer.iteration + 1, cfg.densify)
             t0 = time.perf_counter()
             trainer.step()
