@@ -41,8 +41,23 @@ def make_scene(seed, n=12):
     return params, cam
 
 
-def check_gradients(renderer, store, cotangents, seed, geometry, entries_per_kind=10):
-    params, cam = make_scene(seed)
+def beyond_the_clamped_field_of_view(seed, n=12):
+    """Gaussians whose centres lie outside the projection's clamp (|x/z| > 1.3 * 17.5 / 50 or
+    |y/z| > 1.3 * 10.5 / 52: the Jacobian uses the clamped ratio), wide enough to reach the image."""
+    params, cam = make_scene(seed, n)
+    rng = np.random.default_rng(seed + 50)
+    z = rng.uniform(2.5, 3.5, n)
+    side = rng.choice([-1.0, 1.0], n)
+    u = np.where(np.arange(n) % 2 == 0, side * rng.uniform(0.5, 0.6, n), rng.uniform(-0.3, 0.3, n))
+    v = np.where(np.arange(n) % 2 == 1, side * rng.uniform(0.3, 0.35, n), rng.uniform(-0.15, 0.15, n))
+    pc = np.stack([u * z, v * z, z], axis=1)
+    params["mean"] = (pc - cam.t) @ cam.R  # world = R^T (pc - t)
+    params["log_scale"] = rng.uniform(-1.3, -1.0, size=(n, 3))
+    return params, cam
+
+
+def check_gradients(renderer, store, cotangents, seed, geometry, entries_per_kind=10, scene=make_scene):
+    params, cam = scene(seed)
     store.set_params(**params)
     loss = ti.field(float, shape=(), needs_grad=True)
     f = renderer.frames
@@ -87,6 +102,18 @@ def test_all_channels_gradients_match_finite_differences(renderer, store, cotang
 
 def test_colour_only_gradients_match_finite_differences(renderer, store, cotangents):
     check_gradients(renderer, store, cotangents, 2, geometry=False)
+
+
+def test_gradients_beyond_the_clamped_field_of_view_match_finite_differences(renderer, store, cotangents):
+    """The clamped branch of the projection's hand-written reverse pass (render/project.py)."""
+    params, cam = beyond_the_clamped_field_of_view(3)
+    pc = params["mean"] @ cam.R.T + cam.t
+    ratios = np.abs(pc[:, :2] / pc[:, 2:])
+    assert np.all((ratios[:, 0] > 1.3 * 0.5 * W / cam.fx) | (ratios[:, 1] > 1.3 * 0.5 * H / cam.fy))
+    store.set_params(**params)
+    renderer.render(store, cam, 0)
+    assert renderer.frames.to_numpy(0)["alpha"].max() > 0.1  # they do reach the image
+    check_gradients(renderer, store, cotangents, 3, geometry=True, scene=beyond_the_clamped_field_of_view)
 
 
 def test_depth_gradient_reaches_the_plane_parameters(renderer, store, cotangents):

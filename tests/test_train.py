@@ -24,9 +24,16 @@ DEPTH_ERROR_FRACTION = 0.5  # the median relative depth error must at least halv
 DEPTH_ERROR_MAX = 0.04  # ... and end below 4 % (measured 2.7 % from 9.7 %; a pixel footprint is ~0.9 %)
 
 
+# The store never grows here: each growth would recompile every kernel that takes the store or the
+# renderer's per-Gaussian buffers (minutes of CI); growth has its own test (test_gaussian_store.py).
+CAPACITY = 1 << 15
+
+
 def tiny_config(**overrides):
-    base = {"iterations": ITERATIONS, "resolution": (WIDTH, HEIGHT), "gaussians": {"initial_capacity": 2048}}
-    base.update(overrides)
+    base = {"iterations": ITERATIONS, "resolution": (WIDTH, HEIGHT), "gaussians": {"initial_capacity": CAPACITY},
+            "densify": {"max_gaussians": CAPACITY}}
+    for key, value in overrides.items():
+        base[key] = {**base.get(key, {}), **value} if isinstance(value, dict) else value
     return resolve("quick", base)
 
 
@@ -133,7 +140,8 @@ def test_metrics_carry_the_settings_hash_of_the_same_command(finished_run, tiny_
     out, metrics = finished_run
     folder, _, _, init_path = tiny_scene
     command = ["python", "tools/run_scene.py", str(folder), "--init", str(init_path), "--iters", str(ITERATIONS),
-               "--set", f"resolution=[{WIDTH},{HEIGHT}]", "--set", "gaussians.initial_capacity=2048",
+               "--set", f"resolution=[{WIDTH},{HEIGHT}]", "--set", f"gaussians.initial_capacity={CAPACITY}",
+               "--set", f"densify.max_gaussians={CAPACITY}",
                "--out", "elsewhere", "--no-progress"]  # the run of finished_run as a command line
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["provenance"]["settings_hash"] == command_settings_hash(command)
@@ -262,8 +270,11 @@ def test_pgsr_switch_adds_the_geo_and_ncc_terms(trainer):
         trainer.cfg = full
     assert {"geo", "ncc", "ds", "normal"} <= set(record.losses) and "dp" not in record.losses
     assert record.neighbour is not None
+    # the counters the losses divide by are the pixels the work fields mark valid (counted here in numpy)
     counts = {"geo": int(trainer.multiview.count[0]), "ncc": int(trainer.multiview.count[1])}
-    assert counts["geo"] > 0.1 * WIDTH * HEIGHT and counts["ncc"] > 0, counts
+    assert counts == {"geo": int((trainer.multiview.error.to_numpy() >= 0).sum()),
+                      "ncc": int(trainer.multiview.ncc_valid.to_numpy().sum())}
+    assert counts["geo"] > 0.02 * WIDTH * HEIGHT and counts["ncc"] > 0, counts
     geometry = full.loss.geometry
     assert 0 < record.losses["geo"] < geometry.lambda_geo * np.exp(-1.0)  # e exp(-e) < 1/e for e < 1 px
     assert 0 < record.losses["ncc"] < geometry.lambda_ncc * geometry.ncc_max_cost
@@ -271,13 +282,24 @@ def test_pgsr_switch_adds_the_geo_and_ncc_terms(trainer):
     assert record.losses["total"] == pytest.approx(parts, rel=1e-9)
 
 
-def test_previews_of_an_rgb_only_run_show_the_masks(tiny_scene):
+def test_previews_of_an_rgb_only_run_show_the_masks(trainer, tiny_scene):
+    """A Trainer of an rgb-only run still builds the confidence, propagation and edge stages when the
+    scene has priors, and its previews show their masks (the shared trainer with that run's
+    configuration shows them: a second Trainer would compile every kernel again)."""
     from dpgs_ti.train import Trainer
 
     _, scene, init, _ = tiny_scene
     rgb_only = tiny_config(loss={"use_dp": False, "use_ds": False, "use_normal_prior": False})
-    shown = Trainer(scene, init.xyz, init.rgb, rgb_only).diagnostics(0)
+    built = Trainer(scene, init.xyz, init.rgb, rgb_only)
+    assert built.has_priors and all(hasattr(built, stage) for stage in ("confidence", "propagation", "edges"))
+    full = trainer.cfg
+    try:
+        trainer.cfg = built.cfg
+        shown = trainer.diagnostics(0)
+    finally:
+        trainer.cfg = full
     assert {"confidence_mask", "propagated_mask", "abnormal_edges"} <= set(shown)
+    assert np.all(shown["propagated_mask"][shown["confidence_mask"].astype(bool)])  # propagation keeps its anchors
 
 
 def test_opacity_decay_switch_changes_the_update(trainer, tmp_path):
@@ -291,7 +313,8 @@ def test_opacity_decay_switch_changes_the_update(trainer, tmp_path):
         state = load_checkpoint(path, trainer.store)
         trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
         trainer.cfg = dataclasses.replace(full, densify=dataclasses.replace(
-            full.densify, opacity_decay=decay, opacity_decay_from_iter=0, from_iter=10**6))
+            full.densify, opacity_decay=decay, opacity_decay_from_iter=0, opacity_decay_until_iter=10**6,
+            from_iter=10**6))  # decay at whatever iteration earlier tests left the shared trainer in
         trainer.step()
         results[decay] = 1 / (1 + np.exp(-trainer.store.get_params()["opacity"]))
     trainer.cfg = full

@@ -1,5 +1,6 @@
 """Per-Gaussian projection: EWA screen covariance, conic, radius, tile rectangle, SH colour,
-camera-space normal and plane distance. Differentiated by Taichi's autodiff (static loops only).
+camera-space normal and plane distance. Differentiated by Taichi's autodiff (static loops only),
+in three kernels (projection_kernel says why).
 
 Units: means in scene units, mean2d in pixels (pixel centres at integers), depth = camera z.
 """
@@ -74,66 +75,86 @@ def rotate(R, v):
                       R[2, 0] * v[0] + R[2, 1] * v[1] + R[2, 2] * v[2]])
 
 
+@ti.func
+def quat_to_rotmat_vjp(q, G):
+    """The gradient with respect to a unit quaternion q (w, x, y, z) of sum(G * quat_to_rotmat(q))."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return 2.0 * ti.Vector([
+        -z * G[0, 1] + y * G[0, 2] + z * G[1, 0] - x * G[1, 2] - y * G[2, 0] + x * G[2, 1],
+        y * G[0, 1] + z * G[0, 2] + y * G[1, 0] - 2.0 * x * G[1, 1] - w * G[1, 2] + z * G[2, 0] + w * G[2, 1]
+        - 2.0 * x * G[2, 2],
+        -2.0 * y * G[0, 0] + x * G[0, 1] + w * G[0, 2] + x * G[1, 0] + z * G[1, 2] - w * G[2, 0] + z * G[2, 1]
+        - 2.0 * y * G[2, 2],
+        -2.0 * z * G[0, 0] - w * G[0, 1] + x * G[0, 2] + w * G[1, 0] - 2.0 * z * G[1, 1] + y * G[1, 2]
+        + x * G[2, 0] + y * G[2, 1],
+    ])
+
+
+@ti.func
+def visible_depth(z, near, far):
+    return z > near and z < far
+
+
+@ti.func
+def scaled_rotation(q_unit, s):
+    """M = R(q) diag(s): the world covariance is M M^T."""
+    Rg = quat_to_rotmat(q_unit)
+    return Rg @ ti.Matrix([[s[0], 0.0, 0.0], [0.0, s[1], 0.0], [0.0, 0.0, s[2]]])
+
+
+@ti.func
+def clamped_ratios(pc, lim):
+    """(x/z, y/z) of a camera-space point, clamped to the widened field of view (3DGS)."""
+    return ti.min(lim, ti.max(-lim, ti.Vector([pc[0], pc[1]]) / pc[2]))
+
+
+@ti.func
+def ewa_jacobian(z, uv, fx, fy):
+    """The Jacobian of the pinhole projection at depth z and clamped ratios uv."""
+    return ti.Matrix([[fx / z, 0.0, -fx * uv[0] / z], [0.0, fy / z, -fy * uv[1] / z]])
+
+
 @functools.cache
 def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
-    """The projection kernel for one rasterizer config and SH size (compiled once per process);
-    ``color`` False skips the SH colour (renders that blend geometry only)."""
+    """The projection for one rasterizer config and SH size (compiled once per process), as one
+    function of the kernel arguments below; ``color`` False skips the SH colour (renders that blend
+    geometry only).
+
+    It runs three kernels: the screen footprint (mean2d, conic, opacity, depth, radius, tile
+    rectangle) with a hand-written reverse pass (``footprint_backward``), then SH colour and plane
+    (normal, distance), which Taichi differentiates. Taichi's reverse pass of the covariance chain
+    took about 110 s of CPU to compile (of the whole projection, one kernel then: 170 s, most of a
+    renderer's first use); the hand-written one compiles in seconds. tests/test_render_grad.py
+    checks all of them against finite differences.
+    """
     tile = cfg.tile_size
 
+    @ti.func
+    def fov_limits(intrinsics, width, height):
+        return ti.Vector([cfg.fov_clamp * 0.5 * width / intrinsics[0], cfg.fov_clamp * 0.5 * height / intrinsics[1]])
+
     @ti.kernel
-    def project(
-        n: ti.i32,
-        slot: ti.i32,
-        mean: ti.template(),
-        quat: ti.template(),
-        log_scale: ti.template(),
-        opacity_logit: ti.template(),
-        sh: ti.template(),
-        p_mean2d: ti.template(),
-        p_conic: ti.template(),
-        p_opacity: ti.template(),
-        p_color: ti.template(),
-        p_normal: ti.template(),
-        p_dist: ti.template(),
-        p_depth: ti.template(),
-        p_radius: ti.template(),
-        p_rect: ti.template(),
-        R: ti.math.mat3,
-        t: ti.math.vec3,
-        center: ti.math.vec3,
-        intrinsics: ti.math.vec4,  # fx, fy, cx, cy
-        width: ti.i32,
-        height: ti.i32,
-        near: float,
-        far: float,
-        sh_active: ti.i32,
-    ):
-        # Taichi's autodiff wants a kernel body made only of loops: per-camera values live inside.
+    def footprint(n: ti.i32, slot: ti.i32, mean: ti.template(), quat: ti.template(), log_scale: ti.template(),
+                  opacity_logit: ti.template(), p_mean2d: ti.template(), p_conic: ti.template(),
+                  p_opacity: ti.template(), p_depth: ti.template(), p_radius: ti.template(), p_rect: ti.template(),
+                  R: ti.math.mat3, t: ti.math.vec3, intrinsics: ti.math.vec4, width: ti.i32, height: ti.i32,
+                  near: float, far: float):
         for i in range(n):
             fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
-            lim_x = cfg.fov_clamp * 0.5 * width / fx
-            lim_y = cfg.fov_clamp * 0.5 * height / fy
+            lim = fov_limits(intrinsics, width, height)
             tiles_x = (width + tile - 1) // tile
             tiles_y = (height + tile - 1) // tile
-            mu = mean[i]
-            pc = rotate(R, mu) + t
-            if pc[2] > near and pc[2] < far:
+            pc = rotate(R, mean[i]) + t
+            if visible_depth(pc[2], near, far):
                 q = quat[i]
-                q = q / q.norm()
-                Rg = quat_to_rotmat(q)
-                ls = log_scale[i]
-                s = ti.exp(ls)
-                M = Rg @ ti.Matrix([[s[0], 0.0, 0.0], [0.0, s[1], 0.0], [0.0, 0.0, s[2]]])
-                Sc = R @ (M @ M.transpose()) @ R.transpose()
-                z = pc[2]
-                tx = ti.min(lim_x, ti.max(-lim_x, pc[0] / z)) * z
-                ty = ti.min(lim_y, ti.max(-lim_y, pc[1] / z)) * z
-                J = ti.Matrix([[fx / z, 0.0, -fx * tx / (z * z)], [0.0, fy / z, -fy * ty / (z * z)]])
-                cov = J @ Sc @ J.transpose()
+                M = scaled_rotation(q / q.norm(), ti.exp(log_scale[i]))
+                T = ewa_jacobian(pc[2], clamped_ratios(pc, lim), fx, fy) @ R
+                cov = T @ (M @ M.transpose()) @ T.transpose()
                 a = cov[0, 0] + cfg.low_pass
                 b = cov[0, 1]
                 c = cov[1, 1] + cfg.low_pass
                 det = a * c - b * b
+                z = pc[2]
                 m2 = ti.Vector([fx * pc[0] / z + cx, fy * pc[1] / z + cy])
                 mid = 0.5 * (a + c)
                 lam = mid + ti.sqrt(ti.max(cfg.eigen_clamp, mid * mid - det))
@@ -150,17 +171,117 @@ def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
                 p_conic[slot, i] = ti.Vector([c / det, -b / det, a / det])
                 p_depth[slot, i] = z
                 p_opacity[slot, i] = 1.0 / (1.0 + ti.exp(-opacity_logit[i]))
-                if ti.static(color):
-                    # colour: SH evaluated in the direction from the camera centre to the mean
-                    dvec = mu - center
-                    dirn = dvec / dvec.norm()
-                    basis = sh_basis(dirn)
-                    rgb = ti.Vector([0.5, 0.5, 0.5])
-                    for k in ti.static(range(n_sh)):
-                        if k < (sh_active + 1) * (sh_active + 1):
-                            rgb += basis[k] * ti.Vector([sh[i][k, 0], sh[i][k, 1], sh[i][k, 2]])
-                    p_color[slot, i] = ti.max(rgb, 0.0)
+            else:
+                p_radius[slot, i] = 0
+                p_rect[slot, i] = ti.Vector([0, 0, -1, -1])
+                p_mean2d[slot, i] = ti.Vector([0.0, 0.0])
+                p_conic[slot, i] = ti.Vector([0.0, 0.0, 0.0])
+                p_depth[slot, i] = pc[2]
+                p_opacity[slot, i] = 0.0
+
+    @ti.kernel
+    def footprint_backward(n: ti.i32, slot: ti.i32, mean: ti.template(), quat: ti.template(),
+                           log_scale: ti.template(), opacity_logit: ti.template(), g_mean: ti.template(),
+                           g_quat: ti.template(), g_log_scale: ti.template(), g_opacity_logit: ti.template(),
+                           g_mean2d: ti.template(), g_conic: ti.template(), g_opacity: ti.template(),
+                           R: ti.math.mat3, t: ti.math.vec3, intrinsics: ti.math.vec4, width: ti.i32, height: ti.i32,
+                           near: float, far: float):
+        """Reverse pass of ``footprint``: the store's gradients += those of mean2d, conic and opacity
+        (depth, radius and the rectangle carry none), the forward recomputed in registers."""
+        for i in range(n):
+            fx, fy = intrinsics[0], intrinsics[1]
+            lim = fov_limits(intrinsics, width, height)
+            pc = rotate(R, mean[i]) + t
+            if visible_depth(pc[2], near, far):
+                q = quat[i]
+                q_norm = q.norm()
+                q_unit = q / q_norm
+                s = ti.exp(log_scale[i])
+                M = scaled_rotation(q_unit, s)
+                uv = clamped_ratios(pc, lim)
+                T = ewa_jacobian(pc[2], uv, fx, fy) @ R
+                cov = T @ (M @ M.transpose()) @ T.transpose()
+                a = cov[0, 0] + cfg.low_pass
+                b = cov[0, 1]
+                c = cov[1, 1] + cfg.low_pass
+                det = a * c - b * b
+                z = pc[2]
+                # conic = (c, -b, a) / det  ->  (a, b, c)
+                gc = g_conic[slot, i]
+                inv_det2 = 1.0 / (det * det)
+                g_a = (-c * c * gc[0] + b * c * gc[1] - b * b * gc[2]) * inv_det2
+                g_b = (2.0 * b * c * gc[0] - (a * c + b * b) * gc[1] + 2.0 * a * b * gc[2]) * inv_det2
+                g_c = (-b * b * gc[0] + a * b * gc[1] - a * a * gc[2]) * inv_det2
+                # cov = T M M^T T^T, T = J R: with Gs = G + G^T of dL/dcov (b is cov[0, 1] only),
+                # dL/dM = T^T Gs T M and dL/dJ = Gs J Sc (Sc = R M M^T R^T)
+                Gs = ti.Matrix([[2.0 * g_a, g_b], [g_b, 2.0 * g_c]])
+                g_M = T.transpose() @ Gs @ T @ M
+                g_J = Gs @ T @ (M @ M.transpose()) @ R.transpose()
+                # M = R(q) diag(s)
+                Rg = quat_to_rotmat(q_unit)
+                g_R = ti.Matrix([[g_M[r, k] * s[k] for k in ti.static(range(3))] for r in ti.static(range(3))])
+                g_s = ti.Vector([g_M[0, k] * Rg[0, k] + g_M[1, k] * Rg[1, k] + g_M[2, k] * Rg[2, k]
+                                 for k in ti.static(range(3))])
+                g_q_unit = quat_to_rotmat_vjp(q_unit, g_R)
+                g_quat[i] += (g_q_unit - q_unit * q_unit.dot(g_q_unit)) / q_norm
+                g_log_scale[i] += g_s * s
+                # J = [[fx/z, 0, -fx u/z], [0, fy/z, -fy v/z]], u and v the clamped x/z and y/z
+                g_pc = ti.Vector([0.0, 0.0, -(fx * g_J[0, 0] + fy * g_J[1, 1]) / (z * z)])
+                for k in ti.static(range(2)):
+                    focal = intrinsics[k]
+                    g_pc[2] += focal * uv[k] * g_J[k, 2] / (z * z)
+                    g_ratio = -focal * g_J[k, 2] / z
+                    if ti.abs(pc[k] / z) < lim[k]:  # u = pc[k] / z; clamped, it is a constant
+                        g_pc[k] += g_ratio / z
+                        g_pc[2] -= g_ratio * pc[k] / (z * z)
+                # mean2d = (fx x / z + cx, fy y / z + cy)
+                gm = g_mean2d[slot, i]
+                g_pc[0] += gm[0] * fx / z
+                g_pc[1] += gm[1] * fy / z
+                g_pc[2] -= (gm[0] * fx * pc[0] + gm[1] * fy * pc[1]) / (z * z)
+                g_mean[i] += rotate(R.transpose(), g_pc)
+                o = 1.0 / (1.0 + ti.exp(-opacity_logit[i]))
+                g_opacity_logit[i] += g_opacity[slot, i] * o * (1.0 - o)
+
+    @ti.ad.grad_replaced
+    def footprint_pass(n, slot, store_fields, proj_fields, camera_args):
+        footprint(n, slot, *store_fields, *proj_fields, *camera_args)
+
+    @ti.ad.grad_for(footprint_pass)
+    def footprint_pass_grad(n, slot, store_fields, proj_fields, camera_args):
+        p_mean2d, p_conic, p_opacity = proj_fields[:3]
+        footprint_backward(n, slot, *store_fields, *(f.grad for f in store_fields), p_mean2d.grad, p_conic.grad,
+                           p_opacity.grad, *camera_args)
+
+    @ti.kernel
+    def sh_colour(n: ti.i32, slot: ti.i32, mean: ti.template(), sh: ti.template(), p_color: ti.template(),
+                  R: ti.math.mat3, t: ti.math.vec3, center: ti.math.vec3, near: float, far: float,
+                  sh_active: ti.i32):
+        for i in range(n):
+            mu = mean[i]
+            if visible_depth((rotate(R, mu) + t)[2], near, far):
+                # SH evaluated in the direction from the camera centre to the mean
+                dvec = mu - center
+                basis = sh_basis(dvec / dvec.norm())
+                rgb = ti.Vector([0.5, 0.5, 0.5])
+                for k in ti.static(range(n_sh)):
+                    if k < (sh_active + 1) * (sh_active + 1):
+                        rgb += basis[k] * ti.Vector([sh[i][k, 0], sh[i][k, 1], sh[i][k, 2]])
+                p_color[slot, i] = ti.max(rgb, 0.0)
+            else:
+                p_color[slot, i] = ti.Vector([0.0, 0.0, 0.0])
+
+    @ti.kernel
+    def plane(n: ti.i32, slot: ti.i32, mean: ti.template(), quat: ti.template(), log_scale: ti.template(),
+              p_normal: ti.template(), p_dist: ti.template(), R: ti.math.mat3, t: ti.math.vec3, near: float,
+              far: float):
+        for i in range(n):
+            pc = rotate(R, mean[i]) + t
+            if visible_depth(pc[2], near, far):
                 # planar normal: the axis of the smallest scale, flipped to face the camera
+                q = quat[i]
+                Rg = quat_to_rotmat(q / q.norm())
+                ls = log_scale[i]
                 axis = 0
                 if ls[1] < ls[axis]:
                     axis = 1
@@ -174,14 +295,18 @@ def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
                 p_normal[slot, i] = nc
                 p_dist[slot, i] = -nc.dot(pc)
             else:
-                p_radius[slot, i] = 0
-                p_rect[slot, i] = ti.Vector([0, 0, -1, -1])
-                p_mean2d[slot, i] = ti.Vector([0.0, 0.0])
-                p_conic[slot, i] = ti.Vector([0.0, 0.0, 0.0])
-                p_depth[slot, i] = pc[2]
-                p_opacity[slot, i] = 0.0
-                p_color[slot, i] = ti.Vector([0.0, 0.0, 0.0])
                 p_normal[slot, i] = ti.Vector([0.0, 0.0, 0.0])
                 p_dist[slot, i] = 0.0
+
+    def project(n, slot, mean, quat, log_scale, opacity_logit, sh, p_mean2d, p_conic, p_opacity, p_color,
+                p_normal, p_dist, p_depth, p_radius, p_rect, R, t, center, intrinsics, width, height, near, far,
+                sh_active):
+        """Arguments: the live count, the frame slot, the store's fields, the projected buffers, the
+        camera (world-to-camera R, t; centre; fx, fy, cx, cy; size; near, far) and the active SH degree."""
+        footprint_pass(n, slot, (mean, quat, log_scale, opacity_logit),
+                       (p_mean2d, p_conic, p_opacity, p_depth, p_radius, p_rect), (R, t, intrinsics, width, height, near, far))
+        if color:
+            sh_colour(n, slot, mean, sh, p_color, R, t, center, near, far, sh_active)
+        plane(n, slot, mean, quat, log_scale, p_normal, p_dist, R, t, near, far)
 
     return project
