@@ -255,8 +255,10 @@ def test_tiny_suite_on_a_two_worker_dask_cluster(tmp_path):
 
     make_scene("textured_object", tmp_path / "scenes", width=64, height=48, seed=0)  # the plan's scene folder
     args = (tmp_path, "small", ["textured_object"], [0])
-    first = build_plan(*args, methods=["full"], extra=("--iters", "20"))
-    plan = build_plan(*args, methods=["rgb", "full"], extra=("--iters", "20"))
+    # capped: densifying every iteration of so short a run grows 400 Gaussians to 28 000 (70 s of training)
+    extra = ("--iters", "20", "--set", "densify.max_gaussians=4096")
+    first = build_plan(*args, methods=["full"], extra=extra)
+    plan = build_plan(*args, methods=["rgb", "full"], extra=extra)
     # as on a GPU cluster, every run asks for the resource GPU=1, which each of the two workers offers
     # once (the runs themselves use the CPU here): one run per worker at a time
     engine = runner.DaskEngine(workers=2, gpu=True)

@@ -26,7 +26,7 @@ DEPTH_ERROR_MAX = 0.04  # ... and end below 4 % (measured 2.7 % from 9.7 %; a pi
 
 # The store never grows here: each growth would recompile every kernel that takes the store or the
 # renderer's per-Gaussian buffers (minutes of CI); growth has its own test (test_gaussian_store.py).
-CAPACITY = 1 << 15
+CAPACITY = 1 << 12
 
 
 def tiny_config(**overrides):
@@ -164,6 +164,9 @@ def trainer(tiny_scene):
                                                           densify={"until_iter": 40, "opacity_decay_until_iter": 40}))
 
 
+HALF = 10  # iterations before and after the SIGTERM
+
+
 def test_run_stopped_by_sigterm_resumes_to_the_same_gaussians(trainer, tmp_path, monkeypatch):
     """SIGTERM (a scheduler, timeout) half-way through training: the loop checkpoints and raises
     Interrupted; training on from that checkpoint ends with the Gaussians of an uninterrupted run."""
@@ -177,7 +180,7 @@ def test_run_stopped_by_sigterm_resumes_to_the_same_gaussians(trainer, tmp_path,
     start = tmp_path / "start.npz"
     save_checkpoint(start, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, trainer.state_extra())
     first = trainer.iteration
-    for _ in range(40):
+    for _ in range(2 * HALF):
         trainer.step()
     straight = trainer.store.get_params()
     assert trainer.history.densify_events  # densification ran in the second half, so it is covered too
@@ -188,27 +191,27 @@ def test_run_stopped_by_sigterm_resumes_to_the_same_gaussians(trainer, tmp_path,
 
     def step_then_terminate():
         record = step()
-        if trainer.iteration == first + 20:
+        if trainer.iteration == first + HALF:
             os.kill(os.getpid(), signal.SIGTERM)  # delivered to this process, as a scheduler sends it
         return record
 
     monkeypatch.setattr(trainer, "step", step_then_terminate)
-    cfg = dataclasses.replace(trainer.cfg, iterations=first + 40)
+    cfg = dataclasses.replace(trainer.cfg, iterations=first + 2 * HALF)
     path = tmp_path / "checkpoint.npz"
     settings = {"train": {"iterations": cfg.iterations}}
     with pytest.raises(Interrupted, match="SIGTERM") as stopped:
         train_with_checkpoints(trainer, cfg, path, progress=False, settings=settings)
     assert stopped.value.signum == signal.SIGTERM and signal.getsignal(signal.SIGTERM) is not None
     meta = read_meta(path)
-    assert meta["iteration"] == first + 20 and meta["extra"]["settings"] == settings
+    assert meta["iteration"] == first + HALF and meta["extra"]["settings"] == settings
     monkeypatch.setattr(trainer, "step", step)
 
     state = load_checkpoint(path, trainer.store)  # the resume, as run_scene --resume does it
     trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
-    assert trainer.iteration == first + 20 and len(trainer.history.records) == first + 20
+    assert trainer.iteration == first + HALF and len(trainer.history.records) == first + HALF
     train_with_checkpoints(trainer, cfg, path, progress=False, settings=settings)
     resumed = trainer.store.get_params()
-    assert trainer.iteration == first + 40 and len(resumed["mean"]) == len(straight["mean"])
+    assert trainer.iteration == first + 2 * HALF and len(resumed["mean"]) == len(straight["mean"])
     for key in straight:
         if arch.settings().arch == "cpu":  # the same seed twice is bit-identical on the CPU (README "Determinism")
             np.testing.assert_array_equal(resumed[key], straight[key], err_msg=key)

@@ -16,10 +16,14 @@ gradients), render_neighbour (depth only, tape paused), confidence, propagation,
 (forward of every term), backward (Tape.grad: loss kernels' autodiff, blend backward, projection
 autodiff), optimizer (statistics, decay, Adam). ``iteration_ms`` is the median wall time of the
 unsynchronised iterations that follow the profiled ones; ``compile_s`` the first iteration's excess
-over that median. The last line of output is one JSON object (--json: only that line).
+over that median. --kernels adds ``compile_kernels_cpu_s``: the CPU seconds of each kernel's calls
+that took over half a second while the Trainer was built and ran its first iteration (compiling,
+nearly all of it; Taichi's reverse-mode kernels end in ``.grad``), largest first. The last line of
+output is one JSON object (--json: only that line).
 """
 
 import argparse
+import contextlib
 import json
 import os
 import statistics
@@ -48,6 +52,32 @@ def depth_points(scene, n: int, seed: int = 0):
     return pts[pick], cols[pick]
 
 
+@contextlib.contextmanager
+def kernel_call_cpu_seconds(record: dict, at_least: float = 0.5):
+    """Add to ``record`` {kernel name: CPU seconds} every Taichi kernel call that takes at least
+    ``at_least`` s of process CPU (a first call: compiling) while the block runs."""
+    from taichi.lang import kernel_impl
+
+    call = kernel_impl.Kernel.__call__
+
+    def timed(self, *args, **kwargs):
+        t0 = time.process_time()
+        try:
+            return call(self, *args, **kwargs)
+        finally:
+            spent = time.process_time() - t0
+            if spent >= at_least:
+                grad = "" if self.autodiff_mode == kernel_impl.AutodiffMode.NONE else ".grad"
+                name = f"{self.func.__module__.rsplit('.', 1)[-1]}:{self.func.__qualname__}{grad}"
+                record[name] = record.get(name, 0.0) + spent
+
+    kernel_impl.Kernel.__call__ = timed
+    try:
+        yield record
+    finally:
+        kernel_impl.Kernel.__call__ = call
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--preset", default="quick", help="quick | paper | small (default quick)")
@@ -58,6 +88,8 @@ def main():
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="settings",
                         help="a TrainConfig setting over the preset, as run_scene.py --set (e.g. "
                              "raster.tile_cull=rect to time the previous tile lists); repeatable")
+    parser.add_argument("--kernels", action="store_true",
+                        help="also report the CPU seconds of each kernel's compile (first call)")
     parser.add_argument("--json", action="store_true", help="print only the JSON line")
     args = parser.parse_args()
     if args.runs < 1:
@@ -87,7 +119,12 @@ def main():
     scene = load_scene(folder, views=VIEWS, normals="normal")
     n = args.gaussians or DEFAULT_GAUSSIANS.get(args.preset, 20_000)
     points, colours = depth_points(scene, n)
-    trainer = Trainer(scene, points, colours, cfg)
+    kernels = {}
+    def measuring():
+        return kernel_call_cpu_seconds(kernels) if args.kernels else contextlib.nullcontext()
+
+    with measuring():
+        trainer = Trainer(scene, points, colours, cfg)
     loss = cfg.loss
     start = max(loss.dp_from_iter, loss.ds_from_iter, loss.normal_from_iter, loss.scale_from_iter,
                 cfg.densify.from_iter, cfg.densify.opacity_decay_from_iter)
@@ -111,7 +148,8 @@ def main():
     print(f"{args.preset}: {width}x{height}, {trainer.store.count} Gaussians, arch {settings.arch}",
           file=sys.stderr, flush=True)
     t0 = time.perf_counter()
-    trainer.step()
+    with measuring():
+        trainer.step()
     first = time.perf_counter() - t0
     run(2)  # the first runs after compiling measured slower than the rest
     trainer.profile_stages(True)
@@ -130,6 +168,8 @@ def main():
         densify_iteration_ms=1e3 * statistics.median(densified) if densified else None,
         compile_s=max(0.0, first - iteration), load_average=os.getloadavg()[0],
     )
+    if args.kernels:
+        report["compile_kernels_cpu_s"] = dict(sorted(kernels.items(), key=lambda kv: -kv[1]))
     if not args.json:
         print(f"{'stage':<20}{'ms':>9}")
         for k, v in stages.items():
@@ -138,6 +178,8 @@ def main():
         print(f"iteration {report['iteration_ms']:.1f} ms (median of {len(plain)}), profiled "
               f"{report['iteration_profiled_ms']:.1f} ms, compile {report['compile_s']:.1f} s, "
               f"{report['gaussians']} Gaussians, load average {report['load_average']:.1f}")
+        for name, seconds in report.get("compile_kernels_cpu_s", {}).items():
+            print(f"  compile {seconds:6.1f} s CPU  {name}")
     print(json.dumps(report))
 
 
