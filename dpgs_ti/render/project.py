@@ -133,6 +133,12 @@ def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
     def fov_limits(intrinsics, width, height):
         return ti.Vector([cfg.fov_clamp * 0.5 * width / intrinsics[0], cfg.fov_clamp * 0.5 * height / intrinsics[1]])
 
+    @ti.func
+    def screen_covariance(T, M):
+        """(a, b, c) of the 2-D covariance T M M^T T^T, the low-pass filter added to its diagonal."""
+        cov = T @ (M @ M.transpose()) @ T.transpose()
+        return ti.Vector([cov[0, 0] + cfg.low_pass, cov[0, 1], cov[1, 1] + cfg.low_pass])
+
     @ti.kernel
     def footprint(n: ti.i32, slot: ti.i32, mean: ti.template(), quat: ti.template(), log_scale: ti.template(),
                   opacity_logit: ti.template(), p_mean2d: ti.template(), p_conic: ti.template(),
@@ -149,10 +155,7 @@ def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
                 q = quat[i]
                 M = scaled_rotation(q / q.norm(), ti.exp(log_scale[i]))
                 T = ewa_jacobian(pc[2], clamped_ratios(pc, lim), fx, fy) @ R
-                cov = T @ (M @ M.transpose()) @ T.transpose()
-                a = cov[0, 0] + cfg.low_pass
-                b = cov[0, 1]
-                c = cov[1, 1] + cfg.low_pass
+                a, b, c = screen_covariance(T, M)
                 det = a * c - b * b
                 z = pc[2]
                 m2 = ti.Vector([fx * pc[0] / z + cx, fy * pc[1] / z + cy])
@@ -200,10 +203,7 @@ def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
                 M = scaled_rotation(q_unit, s)
                 uv = clamped_ratios(pc, lim)
                 T = ewa_jacobian(pc[2], uv, fx, fy) @ R
-                cov = T @ (M @ M.transpose()) @ T.transpose()
-                a = cov[0, 0] + cfg.low_pass
-                b = cov[0, 1]
-                c = cov[1, 1] + cfg.low_pass
+                a, b, c = screen_covariance(T, M)
                 det = a * c - b * b
                 z = pc[2]
                 # conic = (c, -b, a) / det  ->  (a, b, c)
