@@ -325,6 +325,32 @@ def test_opacity_decay_switch_changes_the_update(trainer, tmp_path):
     assert np.all(results[True] < results[False])
 
 
+def test_densification_statistics_hold_the_screen_space_gradient(trainer, tmp_path):
+    """3DGS densifies by the mean |dL/d mean2d|: after a whole step (the reverse pass of the
+    projection included) the statistics must have grown by exactly the norm of that gradient, and
+    it must not be zero. Taichi's autodiff of a kernel that stores mean2d clears mean2d.grad once it
+    has consumed it, which once left every statistic at zero and densification by gradient dead."""
+    from dpgs_ti.densify import stats_due
+    from dpgs_ti.train import REF_SLOT
+
+    full = trainer.cfg
+    trainer.cfg = dataclasses.replace(full, densify=dataclasses.replace(full.densify, until_iter=10**6, from_iter=10**6))
+    try:
+        assert stats_due(trainer.iteration + 1, trainer.cfg.densify)
+        n = trainer.store.count
+        before = trainer.store.stats["grad2d_accum"].to_numpy()[:n].astype(np.float64)
+        trainer.step()
+        grown = trainer.store.stats["grad2d_accum"].to_numpy()[:n] - before
+    finally:
+        trainer.cfg = full
+    proj = trainer.renderer.proj
+    visible = proj.radius.to_numpy()[REF_SLOT, :n] > 0
+    screen = proj.mean2d.grad.to_numpy()[REF_SLOT, :n].astype(np.float64) * [0.5 * WIDTH, 0.5 * HEIGHT]
+    expected = np.where(visible, np.linalg.norm(screen, axis=1), 0.0)
+    assert np.count_nonzero(expected > 0) > 0.5 * visible.sum()
+    np.testing.assert_allclose(grown, expected, rtol=1e-4, atol=1e-9 * expected.max())
+
+
 def test_bad_scene_inputs_fail_before_any_work(tmp_path, tiny_scene):
     from dpgs_ti.pipeline import RunOptions, run_scene
 

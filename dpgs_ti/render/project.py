@@ -190,7 +190,9 @@ def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
                            R: ti.math.mat3, t: ti.math.vec3, intrinsics: ti.math.vec4, width: ti.i32, height: ti.i32,
                            near: float, far: float):
         """Reverse pass of ``footprint``: the store's gradients += those of mean2d, conic and opacity
-        (depth, radius and the rectangle carry none), the forward recomputed in registers."""
+        (depth, radius and the rectangle carry none), the forward recomputed in registers. It leaves
+        mean2d.grad as it is: densification reads it after the backward (Taichi's own reverse pass of
+        a kernel that stores mean2d zeroed it, and with it the gradient criterion of densification)."""
         for i in range(n):
             fx, fy = intrinsics[0], intrinsics[1]
             lim = fov_limits(intrinsics, width, height)
