@@ -133,7 +133,7 @@ class Trainer:
         self.loss = ti.field(arch.settings().real, shape=(), needs_grad=True)
         self.history = History()
         self.iteration = 0  # iterations completed
-        self.stage_seconds = None  # profile_stages
+        self.stage_seconds = self.stage_cpu_seconds = None  # profile_stages
 
     # -- the schedule ---------------------------------------------------------------------------
     def active_terms(self, iteration: int) -> dict:
@@ -151,9 +151,12 @@ class Trainer:
 
     # -- one iteration --------------------------------------------------------------------------
     def profile_stages(self, enabled: bool = True):
-        """Record the wall time of each stage of ``step`` in ``self.stage_seconds`` {name: [s, ...]},
-        with a device sync around every stage (so only for benchmarks: tools/bench_train.py)."""
+        """Record the wall time of each stage of ``step`` in ``self.stage_seconds`` {name: [s, ...]}
+        and the process's CPU time (all threads) in ``self.stage_cpu_seconds``, with a device sync
+        around every stage (so only for benchmarks: tools/bench_train.py). On the CPU backend, CPU
+        over wall time is the number of cores a stage keeps busy."""
         self.stage_seconds = {} if enabled else None
+        self.stage_cpu_seconds = {} if enabled else None
 
     @contextlib.contextmanager
     def _stage(self, name: str):
@@ -161,10 +164,11 @@ class Trainer:
             yield
             return
         ti.sync()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         yield
         ti.sync()
         self.stage_seconds.setdefault(name, []).append(time.perf_counter() - t0)
+        self.stage_cpu_seconds.setdefault(name, []).append(time.process_time() - c0)
 
     def clear_gradients(self):
         """Zero every gradient before an iteration's tape: Taichi's own clearing (the Tape's

@@ -13,12 +13,14 @@ densification fired are left out of the medians and timed as their own stage.
 
 Per stage (Trainer.profile_stages, a device sync around each): render (the reference view with
 gradients), render_neighbour (depth only, tape paused), confidence, propagation, edges, losses
-(forward of every term), backward (Tape.grad: loss kernels' autodiff, blend backward, projection
-autodiff), optimizer (statistics, decay, Adam). ``iteration_ms`` is the median wall time of the
-unsynchronised iterations that follow the profiled ones; ``compile_s`` the first iteration's excess
-over that median. --kernels adds ``compile_kernels_cpu_s``: the CPU seconds of each kernel's calls
-that took over half a second while the Trainer was built and ran its first iteration (compiling,
-nearly all of it; Taichi's reverse-mode kernels end in ``.grad``), largest first. The last line of
+(forward of every term), backward (Tape.grad: loss kernels' autodiff, the hand-written blend and
+footprint reverse passes, SH colour and plane autodiff), optimizer (statistics, decay, Adam).
+``stage_cores``: each stage's process CPU time over its wall time (on the CPU backend, the number
+of cores it keeps busy). ``iteration_ms`` is the median wall time of the unsynchronised
+iterations that follow the profiled ones; ``compile_s`` the first iteration's excess over that
+median. --kernels adds ``compile_kernels_cpu_s``: the CPU seconds of each kernel's calls that took
+over half a second while the Trainer was built and ran its first iteration (compiling, nearly all
+of it; Taichi's reverse-mode kernels end in ``.grad``), largest first. The last line of
 output is one JSON object (--json: only that line).
 """
 
@@ -155,6 +157,7 @@ def main():
     trainer.profile_stages(True)
     profiled, densified = run(args.runs)
     stages = {k: 1e3 * statistics.median(v) for k, v in trainer.stage_seconds.items()}
+    cores = {k: sum(trainer.stage_cpu_seconds[k]) / max(sum(v), 1e-12) for k, v in trainer.stage_seconds.items()}
     trainer.profile_stages(False)
     plain, densify_runs = run(args.runs)
     densified += densify_runs
@@ -164,16 +167,16 @@ def main():
         arch=settings.arch, dtype=settings.dtype,
         gaussians=trainer.store.count, gaussians_initial=n, runs=len(plain),
         iteration_ms=1e3 * iteration, iteration_runs_ms=[1e3 * x for x in plain],
-        iteration_profiled_ms=1e3 * statistics.median(profiled), stages=stages,
+        iteration_profiled_ms=1e3 * statistics.median(profiled), stages=stages, stage_cores=cores,
         densify_iteration_ms=1e3 * statistics.median(densified) if densified else None,
         compile_s=max(0.0, first - iteration), load_average=os.getloadavg()[0],
     )
     if args.kernels:
         report["compile_kernels_cpu_s"] = dict(sorted(kernels.items(), key=lambda kv: -kv[1]))
     if not args.json:
-        print(f"{'stage':<20}{'ms':>9}")
+        print(f"{'stage':<20}{'ms':>9}{'cores':>7}")
         for k, v in stages.items():
-            print(f"{k:<20}{v:>9.1f}")
+            print(f"{k:<20}{v:>9.1f}{cores[k]:>7.2f}")
         print(f"{'sum of stages':<20}{sum(stages.values()):>9.1f}")
         print(f"iteration {report['iteration_ms']:.1f} ms (median of {len(plain)}), profiled "
               f"{report['iteration_profiled_ms']:.1f} ms, compile {report['compile_s']:.1f} s, "
