@@ -520,8 +520,8 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
          + (f" (fell back: {points.fallback_reason})" if points.fallback_reason else "")
          + (f" (thinned from {thinning['points_before']}: {thinning['rule']})" if thinning else ""))
 
-    _log("compiling the Taichi kernels: the first render and the first iteration take about a minute on a cold "
-         "cache (~/.cache/taichi), seconds once cached")
+    _log("compiling the Taichi kernels: the first render and the first iteration take 10 s to a minute on a "
+         "cold cache (~/.cache/taichi), depending on the CPU and its load; seconds once cached")
     trainer = Trainer(scene, points.xyz, np.clip(points.rgb, 0, 1), cfg)
     if opts.resume:
         from dpgs_ti.io.checkpoint import load_checkpoint
