@@ -387,8 +387,9 @@ class PixelRuleConfig:
     # PGSR's TSDF voxel 0.002 / sdf_trunc 0.008 [eval §4.1] are 0.74 / 3.0 of these footprints.
     reference_footprint: float = 0.0027
     # The TSDF truncation as a multiple of PGSR's 4 voxels, for the disagreement between views'
-    # depths, which exceeds one footprint on a short run (chosen on the dev suite, docs/benchmark/small).
-    trunc_factor: float = 1.0
+    # depths, which exceeds one footprint on a short run: 2, chosen on the dev suite by its written
+    # procedure (k in 1, 2, 4: mean overall Chamfer 1.269 / 1.222 / 1.715 mm; docs/benchmark/small).
+    trunc_factor: float = 2.0
     # Set by dpgs_ti.resolution.apply_pixel_rule (None until then): the conversion it applied.
     pixel_scale: float | None = None
     footprint: float | None = None
