@@ -329,6 +329,9 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
             losses = record.losses
             if bar is None:
                 _log(f"first iteration in {record.seconds:.1f} s")
+                if trainer.iteration < cfg.densify.until_iter:
+                    _log(f"the bar's ETA is a lower bound until densification ends at iteration "
+                         f"{cfg.densify.until_iter}: each densification adds Gaussians and slows the iterations")
                 bar = tqdm(total=cfg.iterations, initial=trainer.iteration, disable=not progress, unit="it",
                            dynamic_ncols=True, file=sys.stderr)
             else:
