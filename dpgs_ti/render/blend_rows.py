@@ -151,54 +151,56 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True):
     ):
         tiles_x = (width + tile - 1) // tile
         tiles_y = (height + tile - 1) // tile
+        # one task per tile row: rows are independent here, and a frame of a few hundred tiles
+        # split by tile alone was measured to keep only one of two CPU threads busy (400x300)
         ti.loop_config(block_dim=1)
-        for tid in range(tiles_x * tiles_y):
+        for cell in range(tiles_x * tiles_y * tile):
+            tid, row = cell // tile, cell % tile
             x0 = (tid % tiles_x) * tile
             y0 = (tid // tiles_x) * tile
             start, end = ranges[slot, tid][0], ranges[slot, tid][1]
             lane_x = ti.Vector([ti.cast(x0 + lane, float) for lane in lanes])
             in_image = ti.Vector([ti.select(x0 + lane < width, 1, 0) for lane in lanes])
-            for row in range(tile):
-                py = y0 + row
-                if py < height:
-                    T = lane_vector(1.0)
-                    col = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
-                    nrm = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
-                    dst = lane_vector(0.0)
-                    live = in_image
-                    walked = lane_vector(end)
-                    for k in range(start, end):
-                        rec = records[slot, ids[slot, k]]
-                        dy = rec[R_MY] - py
-                        if row_reached(rec, dy, x0):
-                            alpha, G, keep = lane_alpha(rec, rec[R_MX] - lane_x, dy)
-                            keep = keep & (live != 0)
-                            next_T = T * (1.0 - alpha)
-                            stop = keep & (next_T < cfg.transmittance_min)
-                            blend = keep & (next_T >= cfg.transmittance_min)
-                            w = ti.select(blend, alpha * T, 0.0)
-                            if ti.static(color):
-                                col += ti.Vector([rec[R_COL], rec[R_COL + 1], rec[R_COL + 2]]).outer_product(w)
-                            if ti.static(geometry):
-                                nrm += ti.Vector([rec[R_NRM], rec[R_NRM + 1], rec[R_NRM + 2]]).outer_product(w)
-                                dst += w * rec[R_DST]
-                            T = ti.select(blend, next_T, T)
-                            walked = ti.select(stop, k, walked)
-                            live = ti.select(stop, 0, live)
-                            if live.sum() == 0:
-                                break
-                    for lane in ti.static(range(tile)):
-                        if x0 + lane < width:
-                            px = x0 + lane
-                            if ti.static(color):
-                                out_color[slot, py, px] = ti.Vector([col[0, lane], col[1, lane], col[2, lane]]) \
-                                    + T[lane] * background
-                            out_alpha[slot, py, px] = 1.0 - T[lane]
-                            out_final_T[slot, py, px] = T[lane]
-                            out_walked[slot, py, px] = walked[lane]
-                            if ti.static(geometry):
-                                out_normal[slot, py, px] = ti.Vector([nrm[0, lane], nrm[1, lane], nrm[2, lane]])
-                                out_dist[slot, py, px] = dst[lane]
+            py = y0 + row
+            if py < height:
+                T = lane_vector(1.0)
+                col = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
+                nrm = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
+                dst = lane_vector(0.0)
+                live = in_image
+                walked = lane_vector(end)
+                for k in range(start, end):
+                    rec = records[slot, ids[slot, k]]
+                    dy = rec[R_MY] - py
+                    if row_reached(rec, dy, x0):
+                        alpha, G, keep = lane_alpha(rec, rec[R_MX] - lane_x, dy)
+                        keep = keep & (live != 0)
+                        next_T = T * (1.0 - alpha)
+                        stop = keep & (next_T < cfg.transmittance_min)
+                        blend = keep & (next_T >= cfg.transmittance_min)
+                        w = ti.select(blend, alpha * T, 0.0)
+                        if ti.static(color):
+                            col += ti.Vector([rec[R_COL], rec[R_COL + 1], rec[R_COL + 2]]).outer_product(w)
+                        if ti.static(geometry):
+                            nrm += ti.Vector([rec[R_NRM], rec[R_NRM + 1], rec[R_NRM + 2]]).outer_product(w)
+                            dst += w * rec[R_DST]
+                        T = ti.select(blend, next_T, T)
+                        walked = ti.select(stop, k, walked)
+                        live = ti.select(stop, 0, live)
+                        if live.sum() == 0:
+                            break
+                for lane in ti.static(range(tile)):
+                    if x0 + lane < width:
+                        px = x0 + lane
+                        if ti.static(color):
+                            out_color[slot, py, px] = ti.Vector([col[0, lane], col[1, lane], col[2, lane]]) \
+                                + T[lane] * background
+                        out_alpha[slot, py, px] = 1.0 - T[lane]
+                        out_final_T[slot, py, px] = T[lane]
+                        out_walked[slot, py, px] = walked[lane]
+                        if ti.static(geometry):
+                            out_normal[slot, py, px] = ti.Vector([nrm[0, lane], nrm[1, lane], nrm[2, lane]])
+                            out_dist[slot, py, px] = dst[lane]
 
     @ti.kernel
     def backward(
