@@ -325,7 +325,7 @@ def test_opacity_decay_switch_changes_the_update(trainer, tmp_path):
     assert np.all(results[True] < results[False])
 
 
-def test_densification_statistics_hold_the_screen_space_gradient(trainer, tmp_path):
+def test_densification_statistics_hold_the_screen_space_gradient(trainer):
     """3DGS densifies by the mean |dL/d mean2d|: after a whole step (the reverse pass of the
     projection included) the statistics must have grown by exactly the norm of that gradient, and
     it must not be zero. Taichi's autodiff of a kernel that stores mean2d clears mean2d.grad once it
