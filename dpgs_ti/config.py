@@ -41,6 +41,13 @@ class RasterConfig:
     # = two bitonic sorts on the device, by (float32 depth, id) and by (tile, depth rank), as
     # gsplat's (tile | depth) keys; "auto" = host on the CPU, device elsewhere
     sort: str = "auto"
+    # rows backward: a tile's rows in this many bands, one task and one gradient-sum buffer each,
+    # added in band order (so the sums do not depend on the thread count). One task per tile kept
+    # about one core busy on a 400x300 training frame; 2 bands cut the backward stage of a quick
+    # iteration by a quarter on the 2-core CPU, 4 and 8 were no faster (docs/benchmark/speed/
+    # README.md). Each band costs one more buffer of 15 floats per intersection. Must divide
+    # tile_size. Our choice.
+    backward_row_bands: int = 2
 
 
 @dataclass(frozen=True)

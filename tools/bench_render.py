@@ -9,7 +9,7 @@ scene, never from the timed kernels. FLOPs per the model of renderer.md §5:
 forward 11 V + (24 + 2 e) B, backward 11 V + (75 + 7 e) B with e extra channels per pair.
 fraction_of_peak divides the achieved rate by a float32 numpy matrix multiply timed in this run.
 --variants times several renderer variants on the same scene, BLEND[/CULL] each (RasterConfig
-blend_variant auto|rows|pixels, tile_cull snug|rect; e.g. rows/snug,rows/rect measures the snug
+blend_variant auto|rows|pixels, tile_cull snug|rect, backward_row_bands; e.g. rows/snug,rows/rect measures the snug
 tile lists against the previous 3-sigma rectangles), their runs interleaved so that machine load
 drifts hit them alike. pairs_visited is counted per variant from its own tile lists and each
 pixel's walked length (renderer outputs); pairs_blended and pairs_visited_rect_reference (the
@@ -109,9 +109,11 @@ def bench_config(name, params, cam, geometry, runs, variants, ti, Renderer, Rast
 
 
 def variant_config(spec: str, RasterConfig):
-    """RasterConfig of a --variants entry BLEND[/CULL]."""
-    blend, _, cull = spec.partition("/")
-    return RasterConfig(blend_variant=blend, tile_cull=cull or RasterConfig.tile_cull)
+    """RasterConfig of a --variants entry BLEND[/CULL[/BANDS]]."""
+    blend, _, rest = spec.partition("/")
+    cull, _, bands = rest.partition("/")
+    return RasterConfig(blend_variant=blend, tile_cull=cull or RasterConfig.tile_cull,
+                        backward_row_bands=int(bands) if bands else RasterConfig.backward_row_bands)
 
 
 def pairs_visited(renderer, cam, slot: int = 0) -> int:

@@ -42,6 +42,9 @@ class Renderer:
                                      ("sort", cfg.sort, ("auto", "host", "device"))):
             if value not in allowed:
                 raise ValueError(f"RasterConfig.{name} is {value!r}; expected {', '.join(allowed)}")
+        if cfg.backward_row_bands < 1 or cfg.tile_size % cfg.backward_row_bands:
+            raise ValueError(f"RasterConfig.backward_row_bands is {cfg.backward_row_bands}; expected a divisor "
+                             f"of tile_size {cfg.tile_size}")
         self.cfg = cfg
         on_cpu = settings.arch == "cpu"
         self.blend_variant = cfg.blend_variant if cfg.blend_variant != "auto" else ("rows" if on_cpu else "pixels")
@@ -104,9 +107,11 @@ class Renderer:
         ti.sync()  # materialise now: see fields.frame.FieldGroup._allocate
 
     def _isect_sum_buffer(self, n_isect: int):
-        if self._isect_sums is None or self._isect_sums.shape[0] < n_isect:
-            size = max(n_isect, 1 << 16) if self._isect_sums is None else max(n_isect, 2 * self._isect_sums.shape[0])
-            self._isect_sums = ti.Vector.ndarray(GRAD_SIZE, arch.settings().real, shape=(size,))
+        """(bands, intersections) gradient sums of the rows backward, grown by doubling."""
+        if self._isect_sums is None or self._isect_sums.shape[1] < n_isect:
+            size = max(n_isect, 1 << 16) if self._isect_sums is None else max(n_isect, 2 * self._isect_sums.shape[1])
+            self._isect_sums = ti.Vector.ndarray(GRAD_SIZE, arch.settings().real,
+                                                 shape=(self.cfg.backward_row_bands, size))
         return self._isect_sums
 
     def _frame_args(self):

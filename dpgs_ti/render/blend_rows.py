@@ -11,9 +11,12 @@ alpha clamp and its gradient mask), organised for the CPU [renderer §2.10, §6.
 * a row skips a Gaussian whose ellipse {alpha >= 1/255} misses the row's 16 pixels (``row_reached``),
   before any per-pixel work; a row stops when all its pixels have saturated;
 * the backward accumulates each Gaussian's gradient over a row's lanes in registers and adds it to
-  a per-intersection buffer with plain stores (the tile's task owns that part of the buffer);
-  ``scatter_gradients`` then adds every intersection's sums to its Gaussian: one atomic add per
-  intersection and parameter instead of one per blended pixel.
+  a per-intersection buffer with plain stores. A tile's rows are split into
+  ``RasterConfig.backward_row_bands`` bands, one task each, and each band has its own buffer (the
+  task owns its part of it), so that both cores work on a frame whose cost sits in a few tiles;
+  ``scatter_gradients`` then adds every intersection's band sums, in band order, to its Gaussian:
+  one add per intersection and parameter instead of one per blended pixel, in an order that does
+  not depend on the threads.
 
 The per-Gaussian inputs are packed into one record per Gaussian (``pack_records``) so that a row
 reads one contiguous vector per listed Gaussian.
@@ -85,6 +88,8 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True):
     normal and distance channels; ``color`` False leaves the colour buffer untouched (forward only:
     renders without gradients)."""
     tile = cfg.tile_size
+    bands = cfg.backward_row_bands
+    band_rows = tile // bands
     log_alpha_min = math.log(cfg.alpha_min)
     fast_exp = fast_exp_func()
     lanes = ti.static(range(tile))
@@ -216,9 +221,10 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True):
         out_dist: ti.template(),
         out_final_T: ti.template(),
         out_walked: ti.template(),
-        sums: ti.types.ndarray(dtype=ti.types.vector(GRAD_SIZE, arch.settings().real), ndim=1),
+        sums: ti.types.ndarray(dtype=ti.types.vector(GRAD_SIZE, arch.settings().real), ndim=2),
     ):
-        """Per intersection k, the gradient sums over the pixels of its tile, into sums[k].
+        """Per intersection k and band b of its tile's rows, the gradient sums over the band's
+        pixels, into sums[b, k].
 
         Front to back as the forward. With q = g . f (the output gradient dotted with the
         Gaussian's features, all channels) and S = g . out - g_alpha T_final per pixel, the part
@@ -228,15 +234,16 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True):
         tiles_x = (width + tile - 1) // tile
         tiles_y = (height + tile - 1) // tile
         ti.loop_config(block_dim=1)
-        for tid in range(tiles_x * tiles_y):
+        for cell in range(tiles_x * tiles_y * bands):
+            tid, band = cell // bands, cell % bands
             x0 = (tid % tiles_x) * tile
             y0 = (tid // tiles_x) * tile
             start, end = ranges[slot, tid][0], ranges[slot, tid][1]
             for k in range(start, end):
-                sums[k] = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
+                sums[band, k] = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
             lane_x = ti.Vector([ti.cast(x0 + lane, float) for lane in lanes])
-            for row in range(tile):
-                py = y0 + row
+            for band_row in range(band_rows):
+                py = y0 + band * band_rows + band_row
                 if py < height:
                     g_col = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
                     g_nrm = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
@@ -308,14 +315,14 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True):
                                     for ch in ti.static(range(3)):
                                         out[G_NRM + ch] = nrm_sums[ch]
                                     out[G_DST] = (w * g_dst).sum()
-                                sums[k] = sums[k] + out  # this task owns sums[start:end]: no atomic
+                                sums[band, k] = sums[band, k] + out  # this task owns sums[band, start:end]
 
     @ti.kernel
     def scatter_gradients(
         n_isect: ti.i32,
         slot: ti.i32,
         ids: ti.template(),
-        sums: ti.types.ndarray(dtype=ti.types.vector(GRAD_SIZE, arch.settings().real), ndim=1),
+        sums: ti.types.ndarray(dtype=ti.types.vector(GRAD_SIZE, arch.settings().real), ndim=2),
         p_mean2d: ti.template(),
         p_conic: ti.template(),
         p_opacity: ti.template(),
@@ -324,13 +331,16 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True):
         p_dist: ti.template(),
         p_absgrad2d: ti.template(),
     ):
-        """Add each intersection's sums to its Gaussian's gradients, in intersection order: one
-        serial pass, so that a Gaussian's float sum is the same every run (parallel atomic adds
-        sum in thread order and made same-seed runs differ by ~1e-8 relative per iteration)."""
+        """Add each intersection's band sums to its Gaussian's gradients, in intersection and band
+        order: one serial pass, so that a Gaussian's float sum is the same every run (parallel
+        atomic adds sum in thread order and made same-seed runs differ by ~1e-8 relative per
+        iteration)."""
         ti.loop_config(serialize=True)
         for k in range(n_isect):
             g = ids[slot, k]
-            s = sums[k]
+            s = sums[0, k]
+            for band in ti.static(range(1, bands)):
+                s += sums[band, k]
             p_color.grad[slot, g] += ti.Vector([s[G_COL], s[G_COL + 1], s[G_COL + 2]])
             p_opacity.grad[slot, g] += s[G_OPA]
             p_mean2d.grad[slot, g] += ti.Vector([s[G_MEAN], s[G_MEAN + 1]])
