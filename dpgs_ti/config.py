@@ -42,12 +42,15 @@ class RasterConfig:
     # gsplat's (tile | depth) keys; "auto" = host on the CPU, device elsewhere
     sort: str = "auto"
     # rows backward: a tile's rows in this many bands, one task and one gradient-sum buffer each,
-    # added in band order (so the sums do not depend on the thread count). One task per tile kept
-    # about one core busy on a 400x300 training frame; 2 bands cut the backward stage of a quick
-    # iteration by a quarter on the 2-core CPU, 4 and 8 were no faster (docs/benchmark/speed/
-    # README.md). Each band costs one more buffer of 15 floats per intersection. Must divide
-    # tile_size. Our choice.
-    backward_row_bands: int = 2
+    # added in band order (so the sums do not depend on the thread count); must divide tile_size.
+    # 0 = the fewest bands that give a frame at least backward_min_tasks tasks (tiles x bands).
+    # Measured on the 2-core CPU (docs/benchmark/speed/README.md): one task per tile kept about one
+    # core busy on a 400x300 frame (475 tiles), where 2 bands cut the backward stage of a quick
+    # iteration by a quarter and 4 or 8 were no faster; on an 800x600 frame (1900 tiles) 2 bands
+    # were no faster and the paper iteration slower (each band adds 15 floats per intersection).
+    # Our choice, from those two frame sizes.
+    backward_row_bands: int = 0
+    backward_min_tasks: int = 800
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,7 @@ import taichi as ti
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import RasterConfig
 from dpgs_ti.render import Renderer
-from dpgs_ti.render.blend_rows import fast_exp_func
+from dpgs_ti.render.blend_rows import backward_bands, fast_exp_func
 from tests.reference_render import render_ref
 from tests.test_render_forward import assert_matches_reference, odd_camera, random_gaussians, render
 
@@ -42,14 +42,15 @@ def test_fast_exp_is_accurate_on_the_blend_range():
 
 
 @contextlib.contextmanager
-def blend_variant(renderer, variant):
-    """Switch the session renderer's blend kernels (a second Renderer would recompile the projection)."""
-    before = renderer.blend_variant
-    renderer.blend_variant = variant
+def renderer_choice(renderer, name, value):
+    """Switch one of the session renderer's kernel choices (blend_variant, backward_bands); a second
+    Renderer would recompile the projection."""
+    before = getattr(renderer, name)
+    setattr(renderer, name, value)
     try:
         yield
     finally:
-        renderer.blend_variant = before
+        setattr(renderer, name, before)
 
 
 def grazing_flat_gaussians(rng, n):
@@ -76,7 +77,7 @@ def test_pixels_blend_matches_reference(renderer, store):
     rng = np.random.default_rng(22)
     params = random_gaussians(rng, 50)
     cam = odd_camera()
-    with blend_variant(renderer, "pixels"):
+    with renderer_choice(renderer, "blend_variant", "pixels"):
         out = render(renderer, store, params, cam, background=(0.2, 0.4, 0.6))
     assert_matches_reference(out, render_ref(params, cam, renderer.cfg, background=(0.2, 0.4, 0.6)))
 
@@ -109,14 +110,28 @@ def test_rows_and_pixels_backwards_agree(renderer, store):
     cam = odd_camera()
     weights = rng.normal(size=(cam.height, cam.width, 5))
     loss = ti.field(float, shape=(), needs_grad=True)
-    rows = parameter_gradients(renderer, store, cam, weights, loss)
-    with blend_variant(renderer, "pixels"):
+    assert renderer.backward_bands == 16  # 12 tiles: one row per band
+    rows = {16: parameter_gradients(renderer, store, cam, weights, loss)}
+    for bands in (1, 4):
+        with renderer_choice(renderer, "backward_bands", bands):
+            rows[bands] = parameter_gradients(renderer, store, cam, weights, loss)
+    with renderer_choice(renderer, "blend_variant", "pixels"):
         pixels = parameter_gradients(renderer, store, cam, weights, loss)
     assert renderer.frames.final_T.to_numpy()[0, : cam.height, : cam.width].min() < 1e-3  # saturation exercised
-    for kind in rows:
-        scale = np.abs(pixels[kind]).max()
-        assert scale > 0, kind
-        np.testing.assert_allclose(rows[kind], pixels[kind], atol=1e-6 * scale, rtol=0, err_msg=kind)
+    for bands, grads in rows.items():
+        for kind in grads:
+            scale = np.abs(pixels[kind]).max()
+            assert scale > 0, kind
+            np.testing.assert_allclose(grads[kind], pixels[kind], atol=1e-6 * scale, rtol=0,
+                                       err_msg=f"{kind}, {bands} bands")
+
+
+def test_backward_bands_give_a_frame_enough_tasks():
+    cfg = RasterConfig()
+    assert [backward_bands(cfg, tiles) for tiles in (1900, 800, 475, 130, 12)] == [1, 1, 2, 8, 16]
+    assert backward_bands(RasterConfig(backward_row_bands=4), 1900) == 4
+    with pytest.raises(ValueError, match="backward_row_bands"):
+        Renderer(16, 16, cfg=RasterConfig(backward_row_bands=3))
 
 
 def test_unknown_blend_variant_is_refused():

@@ -25,7 +25,7 @@ from dpgs_ti.render.binning import (binning_kernels, bitonic_sort, clear_tile_co
                                     depth_order, pad_keys, ranks_from_sorted, read_depths, scan_tile_counts,
                                     write_order)
 from dpgs_ti.render.blend import blend_kernels, clear_absgrad, unbiased_depth
-from dpgs_ti.render.blend_rows import GRAD_SIZE, RECORD_SIZE, row_blend_kernels
+from dpgs_ti.render.blend_rows import GRAD_SIZE, RECORD_SIZE, backward_bands, row_blend_kernels
 from dpgs_ti.render.project import projection_kernel
 from fields.frame import FrameBuffers, ProjectedBuffers, SortScratch, TileLists
 from fields.gaussians import GaussianStore
@@ -42,9 +42,9 @@ class Renderer:
                                      ("sort", cfg.sort, ("auto", "host", "device"))):
             if value not in allowed:
                 raise ValueError(f"RasterConfig.{name} is {value!r}; expected {', '.join(allowed)}")
-        if cfg.backward_row_bands < 1 or cfg.tile_size % cfg.backward_row_bands:
-            raise ValueError(f"RasterConfig.backward_row_bands is {cfg.backward_row_bands}; expected a divisor "
-                             f"of tile_size {cfg.tile_size}")
+        if cfg.backward_row_bands < 0 or (cfg.backward_row_bands and cfg.tile_size % cfg.backward_row_bands):
+            raise ValueError(f"RasterConfig.backward_row_bands is {cfg.backward_row_bands}; expected 0 (auto) or a "
+                             f"divisor of tile_size {cfg.tile_size}")
         self.cfg = cfg
         on_cpu = settings.arch == "cpu"
         self.blend_variant = cfg.blend_variant if cfg.blend_variant != "auto" else ("rows" if on_cpu else "pixels")
@@ -59,6 +59,7 @@ class Renderer:
         t = cfg.tile_size
         self.max_tiles = ((width + t - 1) // t) * ((height + t - 1) // t)
         self.tiles = TileLists(self.max_tiles, max(4 * capacity, 1 << 16), slots)
+        self.backward_bands = backward_bands(cfg, self.max_tiles)
         self._isect_sums = None  # rows backward: per-intersection gradient sums, grown on demand
         self.last_counts = [dict() for _ in range(slots)]  # intersections / visible per slot
 
@@ -70,7 +71,7 @@ class Renderer:
         def blend_grad(slot, geometry, width, height, background, n_gaussians):
             p = self.proj
             if self.blend_variant == "rows":
-                _, _, backward, scatter = row_blend_kernels(self.cfg, geometry)
+                _, _, backward, scatter = row_blend_kernels(self.cfg, geometry, True, self.backward_bands)
                 n_isect = self.last_counts[slot]["intersections"]
                 sums = self._isect_sum_buffer(n_isect)
                 backward(slot, width, height, self.tiles.ids, self.tiles.ranges, self._records,
@@ -86,7 +87,7 @@ class Renderer:
 
     def _blend_forward(self, slot, geometry, color, width, height, background, n_gaussians):
         if self.blend_variant == "rows":
-            pack, forward, _, _ = row_blend_kernels(self.cfg, geometry, color)
+            pack, forward, _, _ = row_blend_kernels(self.cfg, geometry, color, self.backward_bands)
             p = self.proj
             pack(n_gaussians, slot, p.mean2d, p.conic, p.opacity, p.color, p.normal, p.dist, self._records)
             forward(slot, width, height, background, self.tiles.ids, self.tiles.ranges, self._records,
@@ -108,10 +109,11 @@ class Renderer:
 
     def _isect_sum_buffer(self, n_isect: int):
         """(bands, intersections) gradient sums of the rows backward, grown by doubling."""
-        if self._isect_sums is None or self._isect_sums.shape[1] < n_isect:
-            size = max(n_isect, 1 << 16) if self._isect_sums is None else max(n_isect, 2 * self._isect_sums.shape[1])
+        old = self._isect_sums
+        if old is None or old.shape[0] != self.backward_bands or old.shape[1] < n_isect:
+            size = max(n_isect, 1 << 16) if old is None else max(n_isect, 2 * old.shape[1])
             self._isect_sums = ti.Vector.ndarray(GRAD_SIZE, arch.settings().real,
-                                                 shape=(self.cfg.backward_row_bands, size))
+                                                 shape=(self.backward_bands, size))
         return self._isect_sums
 
     def _frame_args(self):

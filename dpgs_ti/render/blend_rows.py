@@ -11,9 +11,9 @@ alpha clamp and its gradient mask), organised for the CPU [renderer §2.10, §6.
 * a row skips a Gaussian whose ellipse {alpha >= 1/255} misses the row's 16 pixels (``row_reached``),
   before any per-pixel work; a row stops when all its pixels have saturated;
 * the backward accumulates each Gaussian's gradient over a row's lanes in registers and adds it to
-  a per-intersection buffer with plain stores. A tile's rows are split into
-  ``RasterConfig.backward_row_bands`` bands, one task each, and each band has its own buffer (the
-  task owns its part of it), so that both cores work on a frame whose cost sits in a few tiles;
+  a per-intersection buffer with plain stores. A tile's rows are split into bands
+  (``backward_bands``: enough for several hundred tasks per frame), one task each, each band with
+  its own buffer (the task owns its part of it), so that a small frame keeps both cores busy;
   ``scatter_gradients`` then adds every intersection's band sums, in band order, to its Gaussian:
   one add per intersection and parameter instead of one per blended pixel, in an order that does
   not depend on the threads.
@@ -82,13 +82,22 @@ def fast_exp_func():
     return fast_exp
 
 
+def backward_bands(cfg: RasterConfig, tiles: int) -> int:
+    """The backward's bands per tile for frames of ``tiles`` tiles: cfg.backward_row_bands, or for
+    0 the fewest divisors of the tile size giving at least cfg.backward_min_tasks tasks."""
+    if cfg.backward_row_bands:
+        return cfg.backward_row_bands
+    divisors = [b for b in range(1, cfg.tile_size + 1) if cfg.tile_size % b == 0]
+    return next((b for b in divisors if tiles * b >= cfg.backward_min_tasks), divisors[-1])
+
+
 @functools.cache
-def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True):
+def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, bands: int = 1):
     """(pack_records, forward, backward, scatter_gradients) for one config; ``geometry`` adds the
     normal and distance channels; ``color`` False leaves the colour buffer untouched (forward only:
-    renders without gradients)."""
+    renders without gradients); ``bands``: the backward's bands of rows per tile
+    (``backward_bands``)."""
     tile = cfg.tile_size
-    bands = cfg.backward_row_bands
     band_rows = tile // bands
     log_alpha_min = math.log(cfg.alpha_min)
     fast_exp = fast_exp_func()
