@@ -5,7 +5,7 @@
 #   bash tools/gpu_check.sh [--dry-run] [--wheels DIR] OUT
 #
 # --wheels DIR  install the dependencies from wheels in DIR (a machine without network), else they
-#               must be installed already; the project itself is installed editable without deps.
+#               must be installed already; the project is imported from the checkout (PYTHONPATH), not installed.
 # --dry-run     the same steps on the CPU at smoke-test sizes (tests/test_gpu_check.py runs it, so the
 #               script cannot rot): a subset of the tests, bench_render's tiny config, bench_train at
 #               the small preset for one timed iteration.
@@ -52,7 +52,9 @@ if [ -n "$wheels" ]; then
   python -m pip install -q --no-index --find-links "$wheels" taichi numpy scipy opencv-python-headless trimesh \
     scikit-image pycolmap matplotlib tqdm pytest
 fi
-python -c "import dpgs_ti" 2>/dev/null || python -m pip install -q --no-deps --no-build-isolation -e .
+# the checkout itself is imported from here, not installed: an editable install needs a build
+# backend (setuptools, and wheel for older pips) that an offline machine may lack
+export PYTHONPATH="$PWD${PYTHONPATH:+:$PYTHONPATH}"
 export DPGS_ARCH="$arch" DPGS_TEST_ARCH="$arch" PYTHONUNBUFFERED=1
 
 echo "== tests on $arch" >&2
