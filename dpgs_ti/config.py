@@ -41,6 +41,16 @@ class RasterConfig:
     # = two bitonic sorts on the device, by (float32 depth, id) and by (tile, depth rank), as
     # gsplat's (tile | depth) keys; "auto" = host on the CPU, device elsewhere
     sort: str = "auto"
+    # rows backward: a tile's rows in this many bands, one task and one gradient-sum buffer each,
+    # added in band order (so the sums do not depend on the thread count); must divide tile_size.
+    # 0 = the fewest bands that give a frame at least backward_min_tasks tasks (tiles x bands).
+    # Measured on the 2-core CPU (docs/benchmark/speed/README.md): one task per tile kept about one
+    # core busy on a 400x300 frame (475 tiles), where 2 bands cut the backward stage of a quick
+    # iteration by a quarter and 4 or 8 were no faster; on an 800x600 frame (1900 tiles) 2 bands
+    # were no faster and the paper iteration slower (each band adds 15 floats per intersection).
+    # Our choice, from those two frame sizes.
+    backward_row_bands: int = 0
+    backward_min_tasks: int = 800
 
 
 @dataclass(frozen=True)
