@@ -604,7 +604,7 @@ def write_run_report(out_dir: Path, metrics: dict) -> Path:
 
     evaluation = metrics["evaluation"]
     if evaluation and evaluation.get("kind") != "tnt" and evaluation.get("overall") is not None:
-        from dpgs_ti.benchmark.plots import error_map
+        from dpgs_ti.error_map import error_map
 
         error_map(out_dir, out_dir / "error_map.png", title=f"{Path(metrics['scene']).name}, views {metrics['views']}",
                   metrics=metrics)

@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dpgs_ti.benchmark import plots, report, runner
+from dpgs_ti.benchmark import report, runner
 from dpgs_ti.benchmark.suites import METHODS, build_plan, methods_of
 from dpgs_ti.config import PAPER_ABLATION_CD, dotted_overrides, resolve
+from dpgs_ti.error_map import error_map
 
 REPO = Path(__file__).resolve().parents[1]
 LADDER = ["rgb", "normal", "decay", "dp", "ds", "full", "pgsr"]
@@ -287,7 +288,7 @@ def test_tiny_suite_on_a_two_worker_dask_cluster(tmp_path):
         # the error map re-evaluates the run's mesh.ply as run_scene did: the same numbers, since
         # run_scene evaluates the float32 vertices it writes
         full = plan.run_for("textured_object", "full", 0)
-        again = plots.error_map(full.folder, tmp_path / "map.png")
+        again = error_map(full.folder, tmp_path / "map.png")
         evaluation = json.loads((full.folder / "metrics.json").read_text())["evaluation"]
         for key in ("accuracy", "completeness", "overall"):
             assert again[key] == pytest.approx(evaluation[key], rel=1e-12), key

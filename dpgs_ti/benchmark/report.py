@@ -310,7 +310,7 @@ def write_error_maps(results: Results, method: str = FULL, log=print) -> dict:
     """The error maps of the best and the worst scene of ``method`` (its lowest finished seed) as
     OUT/plots/error_map_<best|worst>_<scene>.png, redrawn only when the run is newer than the figure.
     Returns {"best" | "worst": (scene, path relative to OUT)}; a map that cannot be drawn is logged."""
-    from dpgs_ti.benchmark.plots import error_map
+    from dpgs_ti.error_map import error_map
 
     out = Path(results.plan.out)
     maps = {}
