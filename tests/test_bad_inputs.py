@@ -5,7 +5,6 @@ PatchMatch nor training started (both are replaced by functions that fail the te
 output folder holds nothing. No Trainer is built here, so nothing compiles but the scene generator.
 """
 
-import importlib.util
 import json
 import os
 import shutil
@@ -16,17 +15,10 @@ import numpy as np
 import pytest
 import trimesh
 
+from dpgs_ti.cli import eval_scene, run_scene
 from dpgs_ti.config import resolve, typed_value
 
-REPO = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 64, 48
-
-
-def load_tool(name):
-    spec = importlib.util.spec_from_file_location(f"{name}_under_test", REPO / "tools" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 @pytest.fixture(scope="module")
@@ -49,9 +41,9 @@ def no_work(monkeypatch):
 
 
 def run_cli(argv, capsys):
-    """(exit code, stderr) of tools/run_scene.py ARGV run in this process."""
+    """(exit code, stderr) of the run_scene command with ARGV, run in this process."""
     try:
-        code = load_tool("run_scene").main([str(a) for a in argv])
+        code = run_scene.main([str(a) for a in argv])
     except SystemExit as stop:
         code = stop.code
     return code, capsys.readouterr().err
@@ -225,18 +217,17 @@ def test_empty_or_garbage_init_ply_is_named(scene_dir, tmp_path, capsys, no_work
 @pytest.fixture
 def eval_cli(monkeypatch, capsys):
     monkeypatch.setenv("DPGS_DTYPE", "f64")
-    tool = load_tool("eval_scene")
 
     def run(argv):
         try:
-            tool.main([str(a) for a in argv])
+            eval_scene.main([str(a) for a in argv])
             code = 0
         except SystemExit as stop:
             code = stop.code
         captured = capsys.readouterr()
         return code, captured.out, captured.err
 
-    return tool, run
+    return run
 
 
 def _scan(scene_dir):
@@ -246,7 +237,7 @@ def _scan(scene_dir):
 def test_eval_refuses_a_mesh_in_other_units_before_evaluating(scene_dir, tmp_path, eval_cli, monkeypatch):
     import dpgs_ti.evaluation.dtu
 
-    tool, run = eval_cli
+    run = eval_cli
     mesh = trimesh.load(scene_dir / "mesh_gt.ply", process=False)
     centre = mesh.vertices.mean(axis=0)
     monkeypatch.setattr(dpgs_ti.evaluation.dtu, "evaluate_dtu",
@@ -261,15 +252,15 @@ def test_eval_refuses_a_mesh_in_other_units_before_evaluating(scene_dir, tmp_pat
         assert "--no-box-check" in message and out == ""
     # the stated thresholds, on plain boxes
     unit = np.array([[0, 0, 0], [1, 1, 1.0]])
-    assert tool.box_mismatch(unit, unit * 9.9) is None and "factor" in tool.box_mismatch(unit, unit * 10.1)
-    assert tool.box_mismatch(unit, unit + [0.89, 0, 0]) is None
-    assert "overlap" in tool.box_mismatch(unit, unit + [0.91, 0, 0])
+    assert eval_scene.box_mismatch(unit, unit * 9.9) is None and "factor" in eval_scene.box_mismatch(unit, unit * 10.1)
+    assert eval_scene.box_mismatch(unit, unit + [0.89, 0, 0]) is None
+    assert "overlap" in eval_scene.box_mismatch(unit, unit + [0.91, 0, 0])
 
 
 def test_eval_nan_result_is_an_error_and_never_json(scene_dir, tmp_path, eval_cli):
     from dpgs_ti.evaluation.dtu import metrics_json
 
-    _, run = eval_cli
+    run = eval_cli
     mesh = trimesh.load(scene_dir / "mesh_gt.ply", process=False)
     piece = trimesh.Trimesh(mesh.vertices, mesh.faces[:200], process=False)
     piece.remove_unreferenced_vertices()
@@ -284,7 +275,7 @@ def test_eval_nan_result_is_an_error_and_never_json(scene_dir, tmp_path, eval_cl
 
 
 def test_eval_empty_mesh_file_is_named(scene_dir, tmp_path, eval_cli):
-    _, run = eval_cli
+    run = eval_cli
     empty = tmp_path / "mesh.ply"
     empty.write_bytes(b"")
     code, _, _ = run(["--mesh", empty, "--dtu-gt", scene_dir, "--scan", _scan(scene_dir)])

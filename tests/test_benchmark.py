@@ -5,7 +5,6 @@ Run subprocesses are real tools/run_scene.py processes. The failures use an empt
 scene, which run_scene rejects before any work (a few seconds each).
 """
 
-import importlib.util
 import io
 import json
 import re
@@ -16,18 +15,11 @@ import pytest
 
 from dpgs_ti.benchmark import report, runner
 from dpgs_ti.benchmark.suites import METHODS, build_plan, methods_of
+from dpgs_ti.cli import benchmark, run_scene
 from dpgs_ti.config import PAPER_ABLATION_CD, dotted_overrides, resolve
 from dpgs_ti.error_map import error_map
 
-REPO = Path(__file__).resolve().parents[1]
 LADDER = ["rgb", "normal", "decay", "dp", "ds", "full", "pgsr"]
-
-
-def load_tool(name):
-    spec = importlib.util.spec_from_file_location(name, REPO / "tools" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 # -- plans ----------------------------------------------------------------------------------------
@@ -87,7 +79,6 @@ def test_set_option_reaches_the_config_and_names_unknown_keys(capsys):
                                             {"loss": {"use_dp": False}}))
     assert cfg.confidence.tau == 0.7 and cfg.propagation.iterations == 4 and cfg.loss.use_dp is False
     assert cfg.loss.use_ds is True and cfg.iterations == 1000
-    run_scene = load_tool("run_scene")
     with pytest.raises(SystemExit):
         run_scene.main(["--set", "confidence.tauu=0.7"])
     assert "tauu" in capsys.readouterr().err
@@ -108,7 +99,6 @@ def test_normals_patchmatch_forces_the_patchmatch_prior(tmp_path):
 
 
 def test_dry_run_lists_the_plan_as_json(tmp_path, capsys):
-    benchmark = load_tool("benchmark")
     assert benchmark.main(["--out", str(tmp_path), "--preset", "small", "--suite", "sweeps", "--scenes",
                            "textured_object", "--seeds", "0", "--dry-run", "--json"]) == 0
     shown = json.loads(capsys.readouterr().out)

@@ -1,9 +1,8 @@
 """Tanks and Temples end to end: run_scene finds the ground truth of a tiny TNT-layout scene and writes
-its F-score, which tools/eval_scene.py reproduces exactly from mesh.ply; tau and the scene name come
+its F-score, which eval_scene reproduces exactly from mesh.ply; tau and the scene name come
 from the scene; the TNT benchmark suite's plan and report."""
 
 import argparse
-import importlib.util
 import json
 import shutil
 import sys
@@ -14,10 +13,10 @@ import numpy as np
 import pytest
 import trimesh
 
+from dpgs_ti.cli import eval_scene
 from dpgs_ti.config import PAPER_TNT_F1, TSDF_PRESETS, SyntheticTntConfig, TNTConfig, resolve
 from dpgs_ti.evaluation.tnt import find_tnt_ground_truth, scene_tau, tnt_scene_name
 
-REPO = Path(__file__).resolve().parents[1]
 WIDTH, HEIGHT = 64, 48
 SCENE_TAU = 0.05  # m: the tiny scene's own tau (scene.json), coarse enough for a 64x48, 60-iteration run
 RIG = replace(SyntheticTntConfig(), point_spacing_m=0.02, colmap_points=300, tau_m=SCENE_TAU,
@@ -62,7 +61,7 @@ def test_run_scene_writes_the_f_score_that_eval_scene_reproduces(tnt_scene, tnt_
     assert 0.0 < ev["trajectory_only"]["fscore"] < 1.0 and abs(ev["icp_scale"] - 1.0) < 0.1  # ICP refined, no collapse
     assert ev["fscore"] == pytest.approx(2 * ev["precision"] * ev["recall"] / (ev["precision"] + ev["recall"]))
     # eval_scene without --tnt-scene or --tau: the name and tau come from the scene folder
-    eval_scene = run_eval_scene(monkeypatch, "--mesh", run / "mesh.ply", "--tnt-gt", tnt_scene, "--json")
+    run_eval_scene(monkeypatch, "--mesh", run / "mesh.ply", "--tnt-gt", tnt_scene, "--json")
     again = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("precision", "recall", "fscore"):
         assert again[key] == round(ev[key], 6), key  # --json rounds to 6 decimals
@@ -74,23 +73,14 @@ def test_run_scene_writes_the_f_score_that_eval_scene_reproduces(tnt_scene, tnt_
 
 
 def run_eval_scene(monkeypatch, *args):
-    """tools/eval_scene.py's main() in this process (Taichi already runs here: its settings, via the
+    """eval_scene's main() in this process (Taichi already runs here: its settings, via the
     environment that arch.init reads), as the command line would run it."""
     from dpgs_ti import arch
 
     monkeypatch.setenv(arch.ARCH_ENV, arch.settings().arch)
     monkeypatch.setenv(arch.DTYPE_ENV, arch.settings().dtype)
     monkeypatch.setattr(sys, "argv", ["eval_scene.py", *map(str, args)])
-    eval_scene = load_tool("eval_scene")
     eval_scene.main()
-    return eval_scene
-
-
-def load_tool(name):
-    spec = importlib.util.spec_from_file_location(name, REPO / "tools" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_tau_and_scene_name_come_from_the_scene(tnt_scene, tmp_path):

@@ -5,7 +5,6 @@ Few Trainers are built on purpose: each new set of fields compiles every kernel 
 """
 
 import dataclasses
-import importlib.util
 import json
 import re
 import shutil
@@ -363,6 +362,7 @@ def test_bad_scene_inputs_fail_before_any_work(tmp_path, tiny_scene):
 
 
 def test_remesh_reproduces_the_run_then_changes_only_the_mesh(finished_run, tmp_path):
+    from dpgs_ti.cli.remesh_run import summary
     from dpgs_ti.remesh import remesh_run
 
     out, metrics = finished_run
@@ -387,11 +387,7 @@ def test_remesh_reproduces_the_run_then_changes_only_the_mesh(finished_run, tmp_
     metrics.pop("remeshed")
     (run / "metrics.json").write_text(json.dumps(metrics))
     again = remesh_run(run, {}, cache=cache)
-    tool_path = Path(__file__).parents[1] / "tools" / "remesh_run.py"
-    spec = importlib.util.spec_from_file_location("remesh_run_cli", tool_path)
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
-    assert tool.summary(again) == (f"{again['mesh']['faces']} faces: overall {again['evaluation']['overall']:.3f} mm "
+    assert summary(again) == (f"{again['mesh']['faces']} faces: overall {again['evaluation']['overall']:.3f} mm "
                                    f"(accuracy {again['evaluation']['accuracy']:.3f}, completeness "
                                    f"{again['evaluation']['completeness']:.3f})")
     (run / "checkpoint.npz").unlink()

@@ -14,8 +14,6 @@ folder's run.log.
 from __future__ import annotations
 
 import contextlib
-import functools
-import importlib.util
 import io
 import json
 import os
@@ -56,24 +54,17 @@ def log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> list:
     return path.read_text(errors="replace").splitlines()[-lines:]
 
 
-@functools.lru_cache(maxsize=1)
-def _run_scene_cli():
-    spec = importlib.util.spec_from_file_location("run_scene_cli", REPO / "tools" / "run_scene.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def command_settings_hash(command) -> str | None:
     """The settings hash (dpgs_ti.provenance) a tools/run_scene.py ``command`` (a plan argv) records
     in its metrics.json; None when the command does not parse."""
     from dpgs_ti.pipeline import with_defaults
     from dpgs_ti.provenance import run_settings, settings_hash
+    from dpgs_ti.run_command import parse_run
 
     argv = list(command)[2:]  # after "python tools/run_scene.py"
     try:
         with contextlib.redirect_stderr(io.StringIO()):
-            _, opts, cfg = _run_scene_cli().parse_run(argv)
+            _, opts, cfg = parse_run(argv)
     except SystemExit:
         return None
     return settings_hash(run_settings(with_defaults(opts), cfg))

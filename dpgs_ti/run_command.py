@@ -1,0 +1,118 @@
+"""The run_scene command line: its flags, and the RunOptions and TrainConfig they stand for.
+
+The command (dpgs_ti.cli.run_scene) parses its arguments here, and so does the benchmark, which names
+each run by its command line and must know the settings hash that command records
+(benchmark.runner.command_settings_hash); the ablation flags' meaning is decided here only.
+"""
+
+import argparse
+
+from dpgs_ti.config import NORMAL_MODEL_PRESETS, PRESETS
+from scenes.cli import parse_views
+
+
+def parse_setting(text):
+    """"KEY=VALUE" -> (KEY, VALUE) (dpgs_ti.config.parse_setting), as an argparse type."""
+    from dpgs_ti.config import parse_setting as parse
+
+    try:
+        return parse(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(str(err)) from None
+
+
+def parse_run(argv=None, description=None):
+    """(arguments, RunOptions, TrainConfig) of a run_scene command line (argv without the program;
+    description: the --help text above the flags). Bad flags and settings end it with a usage error
+    (SystemExit 2), before any work."""
+    p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scene", nargs="?", help="DTU-layout or COLMAP scene folder (default: built-in synthetic scene)")
+    p.add_argument("--views", type=parse_views, help="DTU view indices (default 22,25,28)")
+    p.add_argument("--n-views", type=int, help="COLMAP scenes: that many uniformly sampled views")
+    p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
+                   help="settings preset, dpgs_ti/config.py PRESETS (default: %(default)s: 2000 iterations at 400x300)")
+    p.add_argument("--iters", type=int, help="training iterations, every schedule scaled with it (default: the "
+                                             "preset's)")
+    p.add_argument("--set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE", dest="settings",
+                   help="any TrainConfig setting by its dotted name, the value as JSON, e.g. confidence.tau=0.7 or "
+                        "propagation.iterations=4 (repeatable; applied after the other flags)")
+    p.add_argument("--arch", default=None, help="auto|cpu|cuda|vulkan (default: DPGS_ARCH or auto)")
+    p.add_argument("--normals", help="normal-prior folder, or 'patchmatch' for PatchMatch normals from the "
+                                     "photos (default: the scene's normal/ folder, else PatchMatch)")
+    p.add_argument("--normal-model", metavar="MODEL.onnx",
+                   help="normal prior from this ONNX estimator (needs onnxruntime: pip install \"dpgs-ti[onnx]\"); "
+                        "used instead of the scene's own normal/ folder, since you asked for it; not with "
+                        "--normals. Its maps are cached in SCENE/dpgs_cache/normal_model/")
+    p.add_argument("--normal-model-preset", default="generic", choices=list(NORMAL_MODEL_PRESETS),
+                   help="the estimator's input/output conventions (dpgs_ti/config.py NORMAL_MODEL_PRESETS; "
+                        "default: %(default)s)")
+    p.add_argument("--normal-model-set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE",
+                   help="a NormalModelConfig setting over the preset, e.g. input_size=[480,640] or axes=+x-y-z "
+                        "(repeatable)")
+    p.add_argument("--init", default=None,
+                   help="colmap-dense (PatchMatch fusion thinned to the training resolution; default for a given "
+                        "scene) | colmap (sparse SIFT) | random | auto (colmap, else random, loudly; default for the "
+                        "built-in scene) | PATH.ply")
+    p.add_argument("--dtu-gt", help="DTU SampleSet folder (Points/stl, ObsMask) for the evaluation")
+    p.add_argument("--tnt-gt", help="Tanks and Temples evaluation folder (<S>.ply, <S>.json, <S>_trans.txt, "
+                                    "<S>_COLMAP_SfM.log) of a COLMAP scene (default: in or beside the scene folder)")
+    p.add_argument("--out", default="out/run", help="output folder (default: %(default)s)")
+    p.add_argument("--seed", type=int, help="random seed (default: the preset's, 22 as in PGSR)")
+    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint.npz (with the same settings)")
+    p.add_argument("--resume-with-changes", action="store_true",
+                   help="with --resume: continue although settings differ from the checkpoint's (they are listed "
+                        "in metrics.json)")
+    p.add_argument("--overwrite", action="store_true", help="replace the outputs of another run in --out")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ablation = p.add_argument_group("ablations (the paper's Table 4) and the PGSR-style baseline")
+    ablation.add_argument("--no-normal-loss", action="store_true", help="drop L_normal")
+    ablation.add_argument("--no-opacity-decay", action="store_true", help="drop the opacity decay")
+    ablation.add_argument("--no-dp", action="store_true", help="drop L_dp (confidence + propagation)")
+    ablation.add_argument("--no-ds", action="store_true", help="drop L_ds (abnormal depth-edge smoothing)")
+    ablation.add_argument("--pgsr-multiview", action="store_true",
+                          help="PGSR's geometric + NCC multi-view losses (the benchmark's baseline; use with --no-dp)")
+    args = p.parse_args(argv)
+
+    from dpgs_ti.config import dotted_overrides, resolve
+    from dpgs_ti.pipeline import RunOptions
+
+    overrides = {}
+    if args.iters is not None:
+        if args.iters < 1:
+            p.error("--iters must be positive")
+        overrides["iterations"] = args.iters
+    if args.seed is not None:
+        overrides["seed"] = args.seed
+    loss = {}
+    if args.no_normal_loss:
+        loss["use_normal_prior"] = False
+    if args.no_dp:
+        loss["use_dp"] = False
+    if args.no_ds:
+        loss["use_ds"] = False
+    if args.pgsr_multiview:
+        loss["use_pgsr_multiview"] = True
+    if loss:
+        overrides["loss"] = loss
+    if args.no_opacity_decay:
+        overrides["densify"] = {"opacity_decay": False}
+    try:
+        cfg = resolve(args.preset, dotted_overrides(args.settings, overrides))
+    except ValueError as err:  # an unknown --set key, named
+        p.error(str(err))
+    if args.normal_model:  # bad settings fail here, before a default scene is generated
+        from dpgs_ti.config import normal_model_preset
+        from dpgs_ti.normal_model import check_config
+
+        try:
+            check_config(normal_model_preset(args.normal_model_preset, dict(args.normal_model_set)))
+        except ValueError as err:
+            p.error(str(err))
+    opts = RunOptions(scene=args.scene, out_dir=args.out, views=args.views, n_views=args.n_views,
+                      normals=args.normals, normal_model=args.normal_model,
+                      normal_model_preset=args.normal_model_preset,
+                      normal_model_overrides=dict(args.normal_model_set), init=args.init, dtu_gt=args.dtu_gt,
+                      tnt_gt=args.tnt_gt,
+                      resume=args.resume, overwrite=args.overwrite, resume_with_changes=args.resume_with_changes,
+                      progress=not args.no_progress)
+    return args, opts, cfg
