@@ -1,6 +1,6 @@
 """From photos to a mesh: load a scene, initialise, train, extract the mesh, evaluate, report.
 
-``run_scene`` is what ``tools/run_scene.py`` calls. Outputs in ``out_dir``:
+``run_scene`` is what the run_scene command (dpgs_ti.cli.run_scene) calls. Outputs in ``out_dir``:
     mesh.ply          TSDF mesh in the scene's world frame (millimetres for DTU-layout scenes)
     gaussians.ply     the trained Gaussians in the standard 3DGS layout, world frame
     metrics.json      settings, timings per stage, peak memory, final losses, Gaussian count,
@@ -60,7 +60,7 @@ class RunOptions:
 
 class Interrupted(Exception):
     """Raised after Ctrl-C (SIGINT) or SIGTERM once the checkpoint is safely written; ``signum``
-    is the signal (tools/run_scene.py exits with 128 + signum: 130, 143)."""
+    is the signal (the run_scene command exits with 128 + signum: 130, 143)."""
 
     def __init__(self, message: str, signum: int = signal.SIGINT):
         super().__init__(message)

@@ -1,8 +1,8 @@
 """The benchmark suite: plans and commands, resume and failure handling, the report's numbers against
 numpy, and one real tiny suite on a local two-worker Dask cluster.
 
-Run subprocesses are real tools/run_scene.py processes. The failures use an empty folder as the
-scene, which run_scene rejects before any work (a few seconds each).
+Run subprocesses are real run_scene processes (python -m dpgs_ti.cli.run_scene). The failures use an
+empty folder as the scene, which run_scene rejects before any work (a few seconds each).
 """
 
 import io
@@ -35,7 +35,7 @@ def test_plan_has_every_run_once_with_its_exact_command(tmp_path):
     scene = str(tmp_path / "scenes" / "textured_object")
     dp = plan.run_for("textured_object", "dp", 1)
     assert dp.folder == tmp_path / "runs" / "textured_object" / "dp" / "seed1"
-    assert dp.command == ("python", "tools/run_scene.py", scene, "--preset", "small", "--seed", "1",
+    assert dp.command == ("python", "-m", "dpgs_ti.cli.run_scene", scene, "--preset", "small", "--seed", "1",
                           "--out", str(dp.folder), "--no-progress", "--no-ds")
     assert plan.run_for("textured_object", "rgb", 0).command[-4:] == (
         "--no-normal-loss", "--no-opacity-decay", "--no-dp", "--no-ds")
@@ -50,7 +50,7 @@ def test_plan_has_every_run_once_with_its_exact_command(tmp_path):
 def test_other_suites_and_method_overrides(tmp_path):
     plan = build_plan(tmp_path, "paper", ["sharp_planar"], [3], ["priors", "init", "views"], extra=("--iters", "5"))
     scene = tmp_path / "scenes" / "sharp_planar"
-    tails = {r.method: r.command[10:] for r in plan.runs}
+    tails = {r.method: r.command[11:] for r in plan.runs}
     assert tails == {"prior_gt": ("--normals", f"{scene}/normal_gt", "--iters", "5"),
                      "prior_medium": ("--normals", f"{scene}/normal_medium", "--iters", "5"),
                      "prior_coarse": ("--normals", f"{scene}/normal_coarse", "--iters", "5"),
@@ -60,7 +60,8 @@ def test_other_suites_and_method_overrides(tmp_path):
                      "init_random": ("--init", "random", "--iters", "5"),
                      "init_gt": ("--init", f"{scene}/points_gt.ply", "--iters", "5"),
                      "views_large": ("--views", "23,24,33", "--iters", "5")}
-    assert plan.scenes[0].generate[-4:] == ("--width", "800", "--height", "600")  # paper scenes at 800x600
+    assert plan.scenes[0].generate == ("python", "-m", "dpgs_ti.cli.make_scene", "sharp_planar", "--out",
+                                       str(tmp_path / "scenes"), "--width", "800", "--height", "600")  # paper: 800x600
     assert build_plan(tmp_path, "small", ["sharp_planar"], [0]).scenes[0].generate[-4:] == (
         "--width", "400", "--height", "300")  # small trains at a downscale of 2
     only_alias = build_plan(tmp_path, "small", ["sharp_planar"], [0], methods=["tau0.6"])

@@ -138,9 +138,9 @@ def test_metrics_carry_the_settings_hash_of_the_same_command(finished_run, tiny_
 
     out, metrics = finished_run
     folder, _, _, init_path = tiny_scene
-    command = ["python", "tools/run_scene.py", str(folder), "--init", str(init_path), "--iters", str(ITERATIONS),
-               "--set", f"resolution=[{WIDTH},{HEIGHT}]", "--set", f"gaussians.initial_capacity={CAPACITY}",
-               "--set", f"densify.max_gaussians={CAPACITY}",
+    command = ["python", "-m", "dpgs_ti.cli.run_scene", str(folder), "--init", str(init_path),
+               "--iters", str(ITERATIONS), "--set", f"resolution=[{WIDTH},{HEIGHT}]",
+               "--set", f"gaussians.initial_capacity={CAPACITY}", "--set", f"densify.max_gaussians={CAPACITY}",
                "--out", "elsewhere", "--no-progress"]  # the run of finished_run as a command line
     saved = json.loads((out / "metrics.json").read_text())
     assert saved["provenance"]["settings_hash"] == command_settings_hash(command)

@@ -1,4 +1,4 @@
-"""Running a plan: each run is a ``tools/run_scene.py`` subprocess, so that a crash or a Taichi error in
+"""Running a plan: each run is a run_scene subprocess (suites.RUN_SCENE), so that a crash or a Taichi error in
 one run cannot take the others down; engines put those subprocesses on this machine (one after
 another, or a thread pool) or on a Dask cluster.
 
@@ -27,10 +27,10 @@ import uuid
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[2]
+IMPORT_ROOT = Path(__file__).resolve().parents[2]  # the folder holding dpgs_ti and scenes (a checkout, site-packages)
 METRICS, ERROR, LOG = "metrics.json", "error.json", "run.log"
 LOG_TAIL_LINES = 20  # lines of the log kept in error.json
-INTERRUPTED = (130, 143)  # run_scene.py's return codes after Ctrl-C and SIGTERM (checkpoint saved)
+INTERRUPTED = (130, 143)  # run_scene's return codes after Ctrl-C and SIGTERM (checkpoint saved)
 
 
 def _argv(command) -> list:
@@ -39,10 +39,11 @@ def _argv(command) -> list:
 
 
 def _env(threads: int | None = None) -> dict:
-    """The subprocesses import dpgs_ti and scenes from this checkout, installed or not; ``threads``
-    caps Taichi's CPU threads per run (unless TI_CPU_MAX_NUM_THREADS is set already)."""
+    """The subprocesses import dpgs_ti and scenes from where this process does (so that a checkout runs
+    its own code, installed or not, never another copy's install); ``threads`` caps Taichi's CPU
+    threads per run (unless TI_CPU_MAX_NUM_THREADS is set already)."""
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH")) if p)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(IMPORT_ROOT), env.get("PYTHONPATH")) if p)
     if threads is not None:
         env.setdefault("TI_CPU_MAX_NUM_THREADS", str(threads))
     return env
@@ -55,13 +56,14 @@ def log_tail(path: Path, lines: int = LOG_TAIL_LINES) -> list:
 
 
 def command_settings_hash(command) -> str | None:
-    """The settings hash (dpgs_ti.provenance) a tools/run_scene.py ``command`` (a plan argv) records
+    """The settings hash (dpgs_ti.provenance) a run_scene ``command`` (a plan argv) records
     in its metrics.json; None when the command does not parse."""
+    from dpgs_ti.benchmark.suites import RUN_SCENE
     from dpgs_ti.pipeline import with_defaults
     from dpgs_ti.provenance import run_settings, settings_hash
     from dpgs_ti.run_command import parse_run
 
-    argv = list(command)[2:]  # after "python tools/run_scene.py"
+    argv = list(command)[len(RUN_SCENE):]
     try:
         with contextlib.redirect_stderr(io.StringIO()):
             _, opts, cfg = parse_run(argv)
@@ -102,7 +104,7 @@ def _call(argv: list, log_path: Path, threads: int | None) -> int:
     with open(log_path, "a") as log:
         log.write(f"\n# {time.strftime('%Y-%m-%d %H:%M:%S')} on {socket.gethostname()}: {shlex.join(argv)}\n")
         log.flush()
-        return subprocess.call(_argv(argv), cwd=REPO, env=_env(threads), stdout=log, stderr=subprocess.STDOUT,
+        return subprocess.call(_argv(argv), env=_env(threads), stdout=log, stderr=subprocess.STDOUT,
                                stdin=subprocess.DEVNULL)
 
 
@@ -138,7 +140,7 @@ def execute_run(run, threads: int | None = None) -> dict:
 
 
 def execute_scene(scene, threads: int | None = None) -> dict:
-    """Write one synthetic suites.SceneSource with tools/make_scene.py (skipped when its scene.json
+    """Write one synthetic suites.SceneSource with its make_scene command (skipped when its scene.json
     exists); the output goes to OUT/scenes/<name>.log."""
     result = {"key": f"scene {scene.name}", "host": socket.gethostname(), "seconds": 0.0, "skipped": False}
     if (Path(scene.folder) / "scene.json").exists():

@@ -1,14 +1,14 @@
 """The benchmark as data: methods, the tables (axes) they form, the suites, and the plan of runs.
 
-A method is the full DP-GS method plus ``tools/run_scene.py`` flags (``{scene}`` in a flag stands
+A method is the full DP-GS method plus run_scene flags (``{scene}`` in a flag stands
 for the scene folder). A method that only names a default value (tau0.6, t10, prior_default,
 init_dense, views_small) is ``same_as`` the full method: its numbers are the full run's, it is never
 trained again. An axis is one table of the report (the Table 4 ladder, the tau sweep, ...); a suite
 is a list of axes.
 
 The run layout (fixed; runs started by hand with the same commands are adopted):
-    OUT/scenes/<scene>/                  synthetic scenes, written by tools/make_scene.py
-    OUT/runs/<scene>/<method>/seed<S>/   one tools/run_scene.py output folder; finished = metrics.json
+    OUT/scenes/<scene>/                  synthetic scenes, written by the make_scene command
+    OUT/runs/<scene>/<method>/seed<S>/   one run_scene output folder; finished = metrics.json
 """
 
 from __future__ import annotations
@@ -23,6 +23,10 @@ from dpgs_ti.pipeline import DEFAULT_VIEWS, PATCHMATCH_PRIOR
 from scenes.synthetic import SCENES
 from scenes.synthetic.views import normal_folder
 
+# The commands a plan runs ("python" = the interpreter running the plan), as modules, so that they
+# run wherever dpgs_ti imports, from a checkout or an install.
+RUN_SCENE = ("python", "-m", "dpgs_ti.cli.run_scene")
+MAKE_SCENE = ("python", "-m", "dpgs_ti.cli.make_scene")
 FULL = "full"
 DEFAULT_SCENES = ("textured_object", "smooth_curves", "sharp_planar", "multi_object")
 DEFAULT_SEEDS = (0, 1)
@@ -159,7 +163,7 @@ class SceneSource:
 
     name: str
     folder: Path
-    generate: tuple | None  # tools/make_scene.py arguments when the scene is synthetic, else None
+    generate: tuple | None  # the MAKE_SCENE command when the scene is synthetic, else None
 
 
 @dataclass(frozen=True)
@@ -206,7 +210,7 @@ def scene_source(spec: str, out: Path, preset: str) -> SceneSource:
     if spec in SCENES:
         width, height = scene_resolution(preset)
         return SceneSource(spec, out / "scenes" / spec,
-                           ("python", "tools/make_scene.py", spec, "--out", str(out / "scenes"),
+                           (*MAKE_SCENE, spec, "--out", str(out / "scenes"),
                             "--width", str(width), "--height", str(height)))
     folder = Path(spec)
     if not folder.is_dir():
@@ -215,9 +219,9 @@ def scene_source(spec: str, out: Path, preset: str) -> SceneSource:
 
 
 def run_command(scene: SceneSource, method: Method, seed: int, folder: Path, preset: str, extra=()) -> tuple:
-    """The run_scene.py command of one run: the layout's fixed part, the method's flags, then ``extra``."""
+    """The run_scene command of one run: the layout's fixed part, the method's flags, then ``extra``."""
     flags = tuple(f.replace("{scene}", str(scene.folder)) for f in method.flags)
-    return ("python", "tools/run_scene.py", str(scene.folder), "--preset", preset, "--seed", str(seed),
+    return (*RUN_SCENE, str(scene.folder), "--preset", preset, "--seed", str(seed),
             "--out", str(folder), "--no-progress", *flags, *extra)
 
 
@@ -225,7 +229,7 @@ def build_plan(out, preset: str, scenes, seeds, suites=("ladder",), methods=None
     """The runs of scenes x (methods of the suites, or ``methods``) x seeds under ``out``.
 
     An alias contributes the run of the method it is the same as (added once); ``extra`` is appended
-    to every run_scene.py command (e.g. ("--iters", "20") for a smoke test)."""
+    to every run_scene command (e.g. ("--iters", "20") for a smoke test)."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     out = Path(out).resolve()

@@ -27,7 +27,7 @@ import time
 from pathlib import Path
 
 from dpgs_ti.benchmark.report import _atomic_write, _table, fmt, stats
-from dpgs_ti.benchmark.suites import METHODS, Method, Plan, Run, SceneSource, run_command
+from dpgs_ti.benchmark.suites import MAKE_SCENE, METHODS, Method, Plan, Run, SceneSource, run_command
 from dpgs_ti.config import PAPER_TNT_F1, PRESETS, TSDF_PRESETS
 from scenes.synthetic.catalogue import SCENES
 
@@ -42,7 +42,7 @@ REPORT_MD, REPORT_JSON = "tnt_results.md", "tnt_results.json"
 
 
 def tnt_flags() -> tuple:
-    """The run_scene.py flags every TNT run shares: the initialisation and the TSDF preset's values."""
+    """The run_scene flags every TNT run shares: the initialisation and the TSDF preset's values."""
     tsdf = tuple(arg for key, value in TSDF_PRESETS[TNT_TSDF_PRESET].items()
                  for arg in ("--set", f"tsdf.{key}={json.dumps(value)}"))
     return ("--init", TNT_INIT, *tsdf)
@@ -67,9 +67,8 @@ def tnt_scene_source(spec: str, out: Path) -> SceneSource:
             tnt = ", ".join(n for n, s in SCENES.items() if s.kind == "tnt")
             raise ValueError(f"--scenes: {spec!r} is a DTU-layout scene; the TNT suite takes {tnt} or a TNT folder")
         width, height = TNT_SCENE_RESOLUTION
-        return SceneSource(spec, out / "scenes" / spec, ("python", "tools/make_scene.py", spec, "--out",
-                                                         str(out / "scenes"), "--width", str(width),
-                                                         "--height", str(height)))
+        return SceneSource(spec, out / "scenes" / spec, (*MAKE_SCENE, spec, "--out", str(out / "scenes"),
+                                                         "--width", str(width), "--height", str(height)))
     from dpgs_ti.evaluation.tnt import find_tnt_ground_truth
     from scenes.colmap import is_colmap_folder
 
@@ -85,7 +84,7 @@ def tnt_scene_source(spec: str, out: Path) -> SceneSource:
 def build_tnt_plan(out, preset: str, scenes=TNT_SCENES, seeds=TNT_SEEDS, view_counts=TNT_VIEW_COUNTS,
                    bases=TNT_BASES, extra=()) -> Plan:
     """The runs of scenes x view counts x bases x seeds under ``out``, fewest views first, so that a
-    suite cut short has whole columns (suites.Plan; ``extra`` is appended to every run_scene.py command)."""
+    suite cut short has whole columns (suites.Plan; ``extra`` is appended to every run_scene command)."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     out = Path(out).resolve()

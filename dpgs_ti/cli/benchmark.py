@@ -1,4 +1,4 @@
-"""The benchmark suite: scenes x methods x seeds, each run a tools/run_scene.py subprocess, then the
+"""The benchmark suite: scenes x methods x seeds, each run a run_scene subprocess, then the
 paper's tables from the runs (OUT/results.md, OUT/results.json, OUT/plots/).
 
     python tools/benchmark.py --out out/bench                        # the ablation ladder, 4 scenes, seeds 0,1
@@ -47,11 +47,10 @@ def detect_arch(requested):
     """The backend a run would get ('cpu', 'cuda', 'vulkan'), asked of a separate process so that this
     one holds no GPU memory."""
     code = "from dpgs_ti import arch; import sys; print(arch.init(arch=sys.argv[1] or None).arch)"
-    from dpgs_ti.benchmark.runner import REPO, _env
+    from dpgs_ti.benchmark.runner import _env
 
     env = {**_env(), "ENABLE_TAICHI_HEADER_PRINT": "false"}
-    done = subprocess.run([sys.executable, "-c", code, requested or ""], capture_output=True, text=True, cwd=REPO,
-                          env=env)
+    done = subprocess.run([sys.executable, "-c", code, requested or ""], capture_output=True, text=True, env=env)
     if done.returncode != 0:
         raise RuntimeError(f"could not start Taichi to detect the arch: {done.stderr.strip()[-500:]}")
     return done.stdout.strip().splitlines()[-1]
