@@ -1,11 +1,10 @@
 """The benchmark suite: plans and commands, resume and failure handling, the report's numbers against
 numpy, and one real tiny suite on a local two-worker Dask cluster.
 
-Run subprocesses are real tools/run_scene.py processes. The failures use an empty folder as the
-scene, which run_scene rejects before any work (a few seconds each).
+Run subprocesses are real run_scene processes (python -m dpgs_ti.cli.run_scene). The failures use an
+empty folder as the scene, which run_scene rejects before any work (a few seconds each).
 """
 
-import importlib.util
 import io
 import json
 import re
@@ -14,19 +13,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dpgs_ti.benchmark import plots, report, runner
+from dpgs_ti.benchmark import report, runner
 from dpgs_ti.benchmark.suites import METHODS, build_plan, methods_of
+from dpgs_ti.cli import benchmark, run_scene
 from dpgs_ti.config import PAPER_ABLATION_CD, dotted_overrides, resolve
+from dpgs_ti.error_map import error_map
 
-REPO = Path(__file__).resolve().parents[1]
 LADDER = ["rgb", "normal", "decay", "dp", "ds", "full", "pgsr"]
-
-
-def load_tool(name):
-    spec = importlib.util.spec_from_file_location(name, REPO / "tools" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 # -- plans ----------------------------------------------------------------------------------------
@@ -42,7 +35,7 @@ def test_plan_has_every_run_once_with_its_exact_command(tmp_path):
     scene = str(tmp_path / "scenes" / "textured_object")
     dp = plan.run_for("textured_object", "dp", 1)
     assert dp.folder == tmp_path / "runs" / "textured_object" / "dp" / "seed1"
-    assert dp.command == ("python", "tools/run_scene.py", scene, "--preset", "small", "--seed", "1",
+    assert dp.command == ("python", "-m", "dpgs_ti.cli.run_scene", scene, "--preset", "small", "--seed", "1",
                           "--out", str(dp.folder), "--no-progress", "--no-ds")
     assert plan.run_for("textured_object", "rgb", 0).command[-4:] == (
         "--no-normal-loss", "--no-opacity-decay", "--no-dp", "--no-ds")
@@ -57,7 +50,7 @@ def test_plan_has_every_run_once_with_its_exact_command(tmp_path):
 def test_other_suites_and_method_overrides(tmp_path):
     plan = build_plan(tmp_path, "paper", ["sharp_planar"], [3], ["priors", "init", "views"], extra=("--iters", "5"))
     scene = tmp_path / "scenes" / "sharp_planar"
-    tails = {r.method: r.command[10:] for r in plan.runs}
+    tails = {r.method: r.command[11:] for r in plan.runs}
     assert tails == {"prior_gt": ("--normals", f"{scene}/normal_gt", "--iters", "5"),
                      "prior_medium": ("--normals", f"{scene}/normal_medium", "--iters", "5"),
                      "prior_coarse": ("--normals", f"{scene}/normal_coarse", "--iters", "5"),
@@ -67,7 +60,8 @@ def test_other_suites_and_method_overrides(tmp_path):
                      "init_random": ("--init", "random", "--iters", "5"),
                      "init_gt": ("--init", f"{scene}/points_gt.ply", "--iters", "5"),
                      "views_large": ("--views", "23,24,33", "--iters", "5")}
-    assert plan.scenes[0].generate[-4:] == ("--width", "800", "--height", "600")  # paper scenes at 800x600
+    assert plan.scenes[0].generate == ("python", "-m", "dpgs_ti.cli.make_scene", "sharp_planar", "--out",
+                                       str(tmp_path / "scenes"), "--width", "800", "--height", "600")  # paper: 800x600
     assert build_plan(tmp_path, "small", ["sharp_planar"], [0]).scenes[0].generate[-4:] == (
         "--width", "400", "--height", "300")  # small trains at a downscale of 2
     only_alias = build_plan(tmp_path, "small", ["sharp_planar"], [0], methods=["tau0.6"])
@@ -86,7 +80,6 @@ def test_set_option_reaches_the_config_and_names_unknown_keys(capsys):
                                             {"loss": {"use_dp": False}}))
     assert cfg.confidence.tau == 0.7 and cfg.propagation.iterations == 4 and cfg.loss.use_dp is False
     assert cfg.loss.use_ds is True and cfg.iterations == 1000
-    run_scene = load_tool("run_scene")
     with pytest.raises(SystemExit):
         run_scene.main(["--set", "confidence.tauu=0.7"])
     assert "tauu" in capsys.readouterr().err
@@ -107,7 +100,6 @@ def test_normals_patchmatch_forces_the_patchmatch_prior(tmp_path):
 
 
 def test_dry_run_lists_the_plan_as_json(tmp_path, capsys):
-    benchmark = load_tool("benchmark")
     assert benchmark.main(["--out", str(tmp_path), "--preset", "small", "--suite", "sweeps", "--scenes",
                            "textured_object", "--seeds", "0", "--dry-run", "--json"]) == 0
     shown = json.loads(capsys.readouterr().out)
@@ -287,7 +279,7 @@ def test_tiny_suite_on_a_two_worker_dask_cluster(tmp_path):
         # the error map re-evaluates the run's mesh.ply as run_scene did: the same numbers, since
         # run_scene evaluates the float32 vertices it writes
         full = plan.run_for("textured_object", "full", 0)
-        again = plots.error_map(full.folder, tmp_path / "map.png")
+        again = error_map(full.folder, tmp_path / "map.png")
         evaluation = json.loads((full.folder / "metrics.json").read_text())["evaluation"]
         for key in ("accuracy", "completeness", "overall"):
             assert again[key] == pytest.approx(evaluation[key], rel=1e-12), key
