@@ -30,9 +30,10 @@ def error_map(run_folder: Path, path: Path, title: str | None = None, metrics: d
     ev = metrics.get("evaluation")
     if not ev:
         raise ValueError(f"{run_folder}: the run has no DTU evaluation to map")
-    cfg = load_run_config(run_folder)
+    run_config = load_run_config(run_folder)
+    cfg = run_config.train
     folder = Path(metrics["scene"])
-    scene, _, _ = load_training_views(folder, metrics["views"], None, cfg, normals=None)
+    scene, _, _ = load_training_views(folder, metrics["views"], None, run_config, normals=None)
     eval_cfg = cfg.dtu_eval
     gt = load_ground_truth(folder, ev["scan"], eval_cfg)
     mesh = trimesh.load(run_folder / "mesh.ply", process=False)

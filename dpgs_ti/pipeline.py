@@ -6,7 +6,8 @@
     metrics.json      settings, timings per stage, peak memory, final losses, Gaussian count,
                       init and prior used, evaluation numbers (DTU Chamfer with its culling protocol,
                       or TNT precision / recall / F-score at tau with the alignment used)
-    config.json       the full resolved configuration
+    config.json       the full resolved configuration (config.run_config_document: training and the
+                      scene-loading, PatchMatch, fusion and initialisation sections)
     previews/         per input view: render, depth, normal, confidence, propagated and abnormal-edge masks
     loss_curve.png    every loss term and PSNR over the iterations
     checkpoint.npz    the latest checkpoint (``resume=True`` continues from it)
@@ -26,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from dpgs_ti import preflight
-from dpgs_ti.config import TrainConfig, as_dict
+from dpgs_ti.config import RunConfig, TrainConfig, as_dict, run_config_document
 from dpgs_ti.provenance import finite_or_none, provenance, run_settings, settings_changes, write_json_atomically
 
 DEFAULT_SCENE = "textured_object"
@@ -37,7 +38,7 @@ PATCHMATCH_PRIOR = "patchmatch"  # RunOptions.normals value (--normals patchmatc
 
 @dataclass
 class RunOptions:
-    """What the command line chose besides the TrainConfig."""
+    """What the command line chose besides the RunConfig."""
 
     scene: str | None = None  # scene folder; None = the built-in default synthetic scene
     out_dir: str = "out/run"
@@ -146,32 +147,36 @@ def run_normal_model(opts: RunOptions, scene, probe, folder: Path, out_dir: Path
     return run
 
 
-def load_training_views(folder: Path, views, n_views, cfg: TrainConfig, normals: str | None):
-    """(scene at the training resolution with the ``normals`` prior folder, the same views at full
-    size, the integer downscale between them)."""
+def load_training_views(folder: Path, views, n_views, config: RunConfig, normals: str | None):
+    """(scene at the training resolution (config.train.resolution) with the ``normals`` prior
+    folder, the same views at full size, the integer downscale between them), both loaded with
+    config.scene_load."""
     from scenes.load import load_scene
 
-    probe = load_scene(folder, views=views, n_views=n_views, downscale=1, normals=None)
+    width = config.train.resolution[0]
+    probe = load_scene(folder, views=views, n_views=n_views, downscale=1, normals=None, config=config.scene_load)
     native = probe.views[0].camera.width
-    downscale = training_downscale(native, cfg.resolution[0])
+    downscale = training_downscale(native, width)
     if downscale > 1 and native % downscale:
-        raise ValueError(f"scene images are {native} px wide; the training width {cfg.resolution[0]} needs an "
-                         f"integer downscale of it (got {native / cfg.resolution[0]:.3f})")
-    scene = load_scene(folder, views=views, n_views=n_views, downscale=downscale, normals=normals) \
-        if (downscale > 1 or normals) else probe
+        raise ValueError(f"scene images are {native} px wide; the training width {width} needs an "
+                         f"integer downscale of it (got {native / width:.3f})")
+    scene = load_scene(folder, views=views, n_views=n_views, downscale=downscale, normals=normals,
+                       config=config.scene_load) if (downscale > 1 or normals) else probe
     return scene, probe, downscale
 
 
-def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
+def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path):
     """Load (or, for the default, generate) the scene at the training resolution, with its normal
-    prior (choose_normal_prior). Fails before any training work with a message naming the bad input."""
+    prior (choose_normal_prior); PatchMatch and fusion, when the prior or the initialisation needs
+    them, run with config.patchmatch and config.fusion. Fails before any training work with a
+    message naming the bad input."""
     from scenes.colmap import is_colmap_folder
     from scenes.priors import attach_normal_priors
 
     if opts.scene is None:
         from scenes.synthetic import make_scene
 
-        width, height = cfg.resolution
+        width, height = config.train.resolution
         scene_root = out_dir / "scene"
         folder = scene_root / DEFAULT_SCENE
         info = folder / "scene.json"
@@ -198,7 +203,7 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
         views = DEFAULT_VIEWS
     prior = choose_normal_prior(opts, folder)
     normals = {"given": opts.normals, "scene": "normal"}.get(prior)
-    scene, probe, downscale = load_training_views(folder, views, opts.n_views, cfg, normals)
+    scene, probe, downscale = load_training_views(folder, views, opts.n_views, config, normals)
     if len(scene.views) < 2:
         raise ValueError(f"scene {folder}: {len(scene.views)} view(s) selected; DP-GS needs at least 2")
     preflight.check_scene(scene)
@@ -216,7 +221,8 @@ def prepare_scene(opts: RunOptions, cfg: TrainConfig, out_dir: Path):
         from dpgs_ti.mvs.fusion import dense_reconstruction
 
         _log(f"PatchMatch stereo on the {len(scene.views)} views (normal prior / dense initialisation)")
-        dense = dense_reconstruction(scene, out_dir / "patchmatch")
+        dense = dense_reconstruction(scene, out_dir / "patchmatch", patchmatch_cfg=config.patchmatch,
+                                     fusion_cfg=config.fusion)
         if prior == "patchmatch":
             attach_normal_priors(scene, dense["normal_folder"])
     scene.meta["prior_used"] = prior
@@ -267,10 +273,11 @@ def median_depth_error(trainer, scene) -> float | None:
     return float(np.median(np.concatenate(errors)))
 
 
-def load_heldout_views(folder: Path, scene, downscale: int) -> list:
+def load_heldout_views(folder: Path, scene, downscale: int, scene_load) -> list:
     """(View, training-frame camera) of the held-out views of a DTU-layout scene
-    (evaluation.views.choose_heldout_views), photos and masks only, at the training resolution;
-    [] for other layouts or when every view is trained on."""
+    (evaluation.views.choose_heldout_views), photos and masks only, at the training resolution,
+    loaded with ``scene_load`` (SceneLoadConfig) as the training views were; [] for other layouts
+    or when every view is trained on."""
     from dpgs_ti.evaluation.views import choose_heldout_views
     from scenes.dtu import IMAGE_SUFFIXES, is_dtu_folder
     from scenes.load import load_scene
@@ -281,7 +288,8 @@ def load_heldout_views(folder: Path, scene, downscale: int) -> list:
     picks = choose_heldout_views(n_images, [v.index for v in scene.views])
     if not picks:
         return []
-    heldout = load_scene(folder, views=picks, downscale=downscale, normals=None, ground_truth=False)
+    heldout = load_scene(folder, views=picks, downscale=downscale, normals=None, ground_truth=False,
+                         config=scene_load)
     size = (scene.views[0].camera.width, scene.views[0].camera.height)
     if not np.allclose(heldout.scale_mat, scene.scale_mat) or any(
             (v.camera.width, v.camera.height) != size for v in heldout.views):
@@ -394,16 +402,14 @@ def evaluate_mesh(mesh, scene, source, cfg: TrainConfig, **options) -> dict:
                         cfg=cfg.dtu_eval, cull_cfg=cfg.cull, **options)
 
 
-def load_run_config(out_dir) -> TrainConfig:
-    """The resolved TrainConfig that a run folder's config.json (written by run_scene) records."""
-    from dpgs_ti.config import override
+def load_run_config(out_dir) -> RunConfig:
+    """The resolved RunConfig that a run folder's config.json (written by run_scene) records."""
+    from dpgs_ti.config import run_config_from_document
 
     path = Path(out_dir) / "config.json"
     if not path.is_file():
         raise FileNotFoundError(f"{out_dir}: no config.json (not a run_scene output folder)")
-    data = json.loads(path.read_text())
-    data["resolution"] = tuple(data["resolution"])
-    return override(TrainConfig(), data)
+    return run_config_from_document(json.loads(path.read_text()))
 
 
 # -- stage 5: pictures ----------------------------------------------------------------------------
@@ -481,7 +487,8 @@ def plot_loss_curve(history, path: Path):
 
 
 # -- everything -----------------------------------------------------------------------------------
-def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
+def run_scene(opts: RunOptions, config: RunConfig) -> dict:
+    """The whole run of ``opts`` with ``config``, each stage given its section; returns metrics.json's content."""
     from dpgs_ti import arch
     from dpgs_ti.evaluation.views import heldout_metrics
     from dpgs_ti.io.ply import write_gaussians_ply
@@ -492,7 +499,8 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
     out_dir = Path(opts.out_dir)
     checkpoint = out_dir / "checkpoint.npz"
     opts = with_defaults(opts)
-    shaping = run_settings(opts, cfg)  # every setting that shapes the outputs (arch settings are below)
+    cfg = config.train
+    shaping = run_settings(opts, config)  # every setting that shapes the outputs (arch settings are below)
     preflight.check_options(opts.views, opts.resume, opts.overwrite, opts.resume_with_changes, opts.init)
     preflight.check_output_folder(out_dir, opts.resume, opts.overwrite)
     resumed_changes = check_resume(opts, checkpoint, shaping) if opts.resume else None
@@ -500,7 +508,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         (out_dir / "metrics.json").unlink(missing_ok=True)
     timings = {}
     t = time.perf_counter()
-    scene, folder = prepare_scene(opts, cfg, out_dir)
+    scene, folder = prepare_scene(opts, config, out_dir)
     gt = find_dtu_ground_truth(opts, scene, folder)
     tnt_gt = find_tnt_ground_truth(opts, scene, folder)
     timings["load_s"] = time.perf_counter() - t
@@ -515,7 +523,8 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
                                          cfg.init.dense_voxel_px)
         points.method = points.requested = "colmap-dense"
     else:
-        points = initial_points(scene, opts.init, work_dir=out_dir / "init")
+        points = initial_points(scene, opts.init, work_dir=out_dir / "init", colmap_config=config.colmap_init,
+                                random_config=config.random_init)
     timings["init_s"] = time.perf_counter() - t
     preflight.check_initial_points(scene, points.xyz, points.requested)
     thinning = points.stats.get("thinning")
@@ -532,7 +541,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         state = load_checkpoint(checkpoint, trainer.store)
         trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
         _log(f"resumed from {checkpoint} at iteration {trainer.iteration}")
-    (out_dir / "config.json").write_text(json.dumps(as_dict(cfg), indent=2, default=str))
+    (out_dir / "config.json").write_text(json.dumps(run_config_document(config), indent=2, default=str))
 
     depth_error_initial = median_depth_error(trainer, scene)
     t = time.perf_counter()
@@ -558,7 +567,7 @@ def run_scene(opts: RunOptions, cfg: TrainConfig) -> dict:
         timings["eval_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    heldout_views = load_heldout_views(folder, scene, scene.meta["training_downscale"])
+    heldout_views = load_heldout_views(folder, scene, scene.meta["training_downscale"], config.scene_load)
     heldout = heldout_metrics(lambda cam: trainer.render_view(0, camera=cam)["color"], heldout_views) \
         if heldout_views else None
     psnr_inputs = trainer.input_psnr()

@@ -30,21 +30,23 @@ def _plain(document):
     return json.loads(json.dumps(document, default=str))
 
 
-def run_settings(opts, cfg) -> dict:
+def run_settings(opts, config) -> dict:
     """Every setting that shapes the outputs of a run of ``opts`` (pipeline.RunOptions, its
-    defaults already applied) with ``cfg`` (TrainConfig), as plain JSON data."""
-    from dpgs_ti import config
+    defaults already applied) with ``config`` (config.RunConfig), as plain JSON data. The stage
+    sections sit beside "train", where older code put their defaults before they were settable: a
+    run with default sections has the document, and so the settings hash, that older code gave the
+    same run, which the benchmark's finished-run check and --resume compare."""
+    from dpgs_ti import config as configs
 
     run = {k: v for k, v in dataclasses.asdict(opts).items() if k not in NOT_SETTINGS}
     run["normal_model_overrides"] = dict(opts.normal_model_overrides or {})  # None and {} say the same
     model = None
     if opts.normal_model:
-        model = as_dict(config.normal_model_preset(opts.normal_model_preset, opts.normal_model_overrides))
+        model = as_dict(configs.normal_model_preset(opts.normal_model_preset, opts.normal_model_overrides))
     return _plain({
-        "train": as_dict(cfg), "run": run, "normal_model": model,
-        "scene_load": as_dict(config.SceneLoadConfig()), "normal_prior": as_dict(config.NormalPriorConfig()),
-        "patchmatch": as_dict(config.PatchMatchConfig()), "fusion": as_dict(config.FusionConfig()),
-        "colmap_init": as_dict(config.ColmapInitConfig()), "random_init": as_dict(config.RandomInitConfig()),
+        "train": as_dict(config.train), "run": run, "normal_model": model,
+        "normal_prior": as_dict(configs.NormalPriorConfig()),
+        **{name: as_dict(getattr(config, name)) for name in configs.STAGE_SECTIONS},
     })
 
 

@@ -51,10 +51,11 @@ def remesh_run(out_dir, tsdf_changes: dict, dtu_gt=None, cache: dict | None = No
         if not (out_dir / name).is_file():
             raise FileNotFoundError(f"{out_dir}: no {name} (the run has not finished)")
     metrics = json.loads((out_dir / "metrics.json").read_text())
-    trained = load_run_config(out_dir)
+    run_config = load_run_config(out_dir)
+    trained = run_config.train
     cfg = override(trained, {"tsdf": tsdf_changes})
     folder = Path(metrics["scene"])
-    scene, _, _ = load_training_views(folder, metrics["views"], None, cfg, normals=None)
+    scene, _, _ = load_training_views(folder, metrics["views"], None, run_config, normals=None)
     cameras = scene.unit_cameras()
     height, width = max(c.height for c in cameras), max(c.width for c in cameras)
 

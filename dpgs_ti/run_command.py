@@ -1,4 +1,4 @@
-"""The run_scene command line: its flags, and the RunOptions and TrainConfig they stand for.
+"""The run_scene command line: its flags, and the RunOptions and RunConfig they stand for.
 
 The command (dpgs_ti.cli.run_scene) parses its arguments here, and so does the benchmark, which names
 each run by its command line and must know the settings hash that command records
@@ -7,7 +7,7 @@ each run by its command line and must know the settings hash that command record
 
 import argparse
 
-from dpgs_ti.config import NORMAL_MODEL_PRESETS, PRESETS
+from dpgs_ti.config import NORMAL_MODEL_PRESETS, PRESETS, STAGE_SECTIONS
 from scenes.cli import parse_views
 
 
@@ -22,7 +22,7 @@ def parse_setting(text):
 
 
 def parse_run(argv=None, description=None):
-    """(arguments, RunOptions, TrainConfig) of a run_scene command line (argv without the program;
+    """(arguments, RunOptions, RunConfig) of a run_scene command line (argv without the program;
     description: the --help text above the flags). Bad flags and settings end it with a usage error
     (SystemExit 2), before any work."""
     p = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -34,8 +34,10 @@ def parse_run(argv=None, description=None):
     p.add_argument("--iters", type=int, help="training iterations, every schedule scaled with it (default: the "
                                              "preset's)")
     p.add_argument("--set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE", dest="settings",
-                   help="any TrainConfig setting by its dotted name, the value as JSON, e.g. confidence.tau=0.7 or "
-                        "propagation.iterations=4 (repeatable; applied after the other flags)")
+                   help="any setting of the run by its dotted name as config.json holds it, the value as JSON: a "
+                        "TrainConfig setting (confidence.tau=0.7, propagation.iterations=4) or one in the sections "
+                        f"{', '.join(STAGE_SECTIONS)} (patchmatch.iterations=2) "
+                        "(repeatable; applied after the other flags)")
     p.add_argument("--arch", default=None, help="auto|cpu|cuda|vulkan (default: DPGS_ARCH or auto)")
     p.add_argument("--normals", help="normal-prior folder, or 'patchmatch' for PatchMatch normals from the "
                                      "photos (default: the scene's normal/ folder, else PatchMatch)")
@@ -73,7 +75,7 @@ def parse_run(argv=None, description=None):
                           help="PGSR's geometric + NCC multi-view losses (the benchmark's baseline; use with --no-dp)")
     args = p.parse_args(argv)
 
-    from dpgs_ti.config import dotted_overrides, resolve
+    from dpgs_ti.config import dotted_overrides, resolve_run
     from dpgs_ti.pipeline import RunOptions
 
     overrides = {}
@@ -97,7 +99,7 @@ def parse_run(argv=None, description=None):
     if args.no_opacity_decay:
         overrides["densify"] = {"opacity_decay": False}
     try:
-        cfg = resolve(args.preset, dotted_overrides(args.settings, overrides))
+        config = resolve_run(args.preset, dotted_overrides(args.settings, overrides))
     except ValueError as err:  # an unknown --set key, named
         p.error(str(err))
     if args.normal_model:  # bad settings fail here, before a default scene is generated
@@ -115,4 +117,4 @@ def parse_run(argv=None, description=None):
                       tnt_gt=args.tnt_gt,
                       resume=args.resume, overwrite=args.overwrite, resume_with_changes=args.resume_with_changes,
                       progress=not args.no_progress)
-    return args, opts, cfg
+    return args, opts, config

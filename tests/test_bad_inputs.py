@@ -16,7 +16,9 @@ import pytest
 import trimesh
 
 from dpgs_ti.cli import eval_scene, run_scene
-from dpgs_ti.config import resolve, typed_value
+from dpgs_ti.config import (STAGE_SECTIONS, RunConfig, as_dict, resolve, resolve_run, run_config_document,
+                             run_config_from_document, typed_value)
+from dpgs_ti.run_command import parse_run
 
 WIDTH, HEIGHT = 64, 48
 
@@ -84,6 +86,75 @@ def test_set_values_are_checked_against_the_setting_type(capsys, tmp_path):
         typed_value("x", "int", True)
 
 
+def test_set_reaches_the_stages_before_training(scene_dir, tmp_path, capsys, no_work, monkeypatch):
+    """--set patchmatch.* / fusion.* / scene_load.* / random_init.* arrive where those stages run, beside
+    the TrainConfig settings; an unknown key in a section is refused with its name."""
+    import dpgs_ti.mvs.fusion
+    import scenes.init_points
+    from scenes.load import load_scene
+
+    reached = {}
+
+    def stage_reached(name):
+        def stop(scene, *args, **kwargs):
+            reached[name] = (scene, kwargs)
+            raise ValueError(f"{name} reached")
+        return stop
+
+    monkeypatch.setattr(dpgs_ti.mvs.fusion, "dense_reconstruction", stage_reached("patchmatch"))
+    monkeypatch.setattr(scenes.init_points, "initial_points", stage_reached("init"))
+    code, err = run_cli([scene_dir, "--init", "colmap-dense", "--out", tmp_path / "dense",
+                         "--set", "patchmatch.iterations=2", "--set", "fusion.max_cost=0.4",
+                         "--set", "scene_load.depth_range_margin=3"], capsys)
+    assert code == 2 and "patchmatch reached" in err, err
+    scene, kwargs = reached["patchmatch"]
+    assert kwargs["patchmatch_cfg"].iterations == 2 and kwargs["fusion_cfg"].max_cost == 0.4
+    as_loaded_by_default = load_scene(scene_dir, views=[22, 25, 28])
+    assert scene.cameras[0].far > as_loaded_by_default.cameras[0].far  # far = d + margin r
+    code, err = run_cli([scene_dir, "--init", "random", "--out", tmp_path / "random",
+                         "--set", "random_init.num_points=500", "--set", "colmap_init.min_points=7"], capsys)
+    assert code == 2 and "init reached" in err, err
+    _, kwargs = reached["init"]
+    assert kwargs["random_config"].num_points == 500 and kwargs["colmap_config"].min_points == 7
+    _, _, config = parse_run(["--set", "patchmatch.iterations=2", "--set", "confidence.tau=0.7"])
+    assert config.patchmatch.iterations == 2 and config.train.confidence.tau == 0.7
+    for setting, named in (("patchmatch.iteratons=2", "'iteratons'"), ("fusion=1", "fusion is a group"),
+                           ("random_init.num_points=many", "random_init.num_points = 'many'")):
+        code, err = run_cli(["--set", setting, "--out", tmp_path / "o"], capsys)
+        assert code == 2 and named in err, (setting, err)
+
+
+def test_config_json_holds_every_section_and_reads_back(tmp_path):
+    """config.json's document: the TrainConfig settings at the top, as before, and a section per stage;
+    a document of older code (no sections) reads back with the defaults it ran with."""
+    config = resolve_run("small", {"confidence": {"tau": 0.7}, "patchmatch": {"iterations": 2}})
+    document = json.loads(json.dumps(run_config_document(config)))
+    assert document["confidence"]["tau"] == 0.7 and document["patchmatch"]["iterations"] == 2
+    assert set(document) == set(as_dict(config.train)) | set(STAGE_SECTIONS)
+    assert run_config_from_document(document) == config
+    older = {key: value for key, value in document.items() if key not in STAGE_SECTIONS}
+    assert run_config_from_document(older) == RunConfig(train=config.train)
+
+
+def test_settings_of_a_default_run_hash_as_before_the_sections_were_settable(scene_dir):
+    """The settings document (and so the hash that the benchmark's finished-run check and --resume
+    compare) of a run with default sections is the one older code built from the defaults."""
+    from dpgs_ti.config import ColmapInitConfig, FusionConfig, NormalPriorConfig, PatchMatchConfig, RandomInitConfig
+    from dpgs_ti.config import SceneLoadConfig
+    from dpgs_ti.pipeline import RunOptions, with_defaults
+    from dpgs_ti.provenance import run_settings, settings_hash
+
+    opts = with_defaults(RunOptions(scene=str(scene_dir), views=(22, 25, 28)))
+    settings = run_settings(opts, resolve_run("quick"))
+    older = {"scene_load": SceneLoadConfig(), "normal_prior": NormalPriorConfig(), "patchmatch": PatchMatchConfig(),
+             "fusion": FusionConfig(), "colmap_init": ColmapInitConfig(), "random_init": RandomInitConfig()}
+    assert set(settings) == {"train", "run", "normal_model", *older}
+    for name, defaults in older.items():
+        assert settings[name] == json.loads(json.dumps(as_dict(defaults))), name
+    changed = run_settings(opts, resolve_run("quick", {"patchmatch": {"iterations": 2}}))
+    assert settings_hash(changed) != settings_hash(settings)
+
+
 # -- options and the output folder -------------------------------------------------------------------
 
 def test_duplicate_views_are_refused_by_name(scene_dir, tmp_path, capsys, no_work):
@@ -136,7 +207,7 @@ def test_resume_with_other_settings_names_them(scene_dir, tmp_path, capsys, no_w
     out = tmp_path / "run"
     out.mkdir()
     trained = with_defaults(RunOptions(scene=str(scene_dir), out_dir=str(out), views=(22, 25, 28)))
-    settings = run_settings(trained, resolve("quick", {"iterations": 100}))
+    settings = run_settings(trained, resolve_run("quick", {"iterations": 100}))
     save_checkpoint(out / "checkpoint.npz", store, 40, extra={"settings": settings})
     before = sorted(p.name for p in out.iterdir())
     code, err = run_cli([scene_dir, "--out", out, "--resume", "--iters", "200", "--views", "22,25,29",
@@ -150,7 +221,7 @@ def test_resume_with_other_settings_names_them(scene_dir, tmp_path, capsys, no_w
     assert check_resume(same, out / "checkpoint.npz", settings) is None
     allowed = RunOptions(scene=str(scene_dir), views=(22, 25, 29), resume=True, resume_with_changes=True)
     assert check_resume(with_defaults(allowed), out / "checkpoint.npz",
-                        run_settings(with_defaults(allowed), resolve("quick", {"iterations": 100}))) == [
+                        run_settings(with_defaults(allowed), resolve_run("quick", {"iterations": 100}))) == [
         "run.views: [22, 25, 28] -> [22, 25, 29]"]
 
 

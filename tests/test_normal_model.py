@@ -260,7 +260,7 @@ def test_choice_order(tmp_path):
 def test_prepare_scene_uses_the_model_at_the_training_resolution(tmp_path):
     """A 64x48 DTU-layout scene with its own normal/ folder, trained at 32x24: the model wins, sees
     the full-size photos, its priors land on the training views; the second run reuses the cache."""
-    from dpgs_ti.config import resolve
+    from dpgs_ti.config import resolve_run
     from tests.plane_scene import plane_cameras, write_dtu
 
     scene_dir = tmp_path / "scene"
@@ -268,8 +268,8 @@ def test_prepare_scene_uses_the_model_at_the_training_resolution(tmp_path):
     (scene_dir / "normal").mkdir()
     model = write_model(tmp_path / "tiny.onnx")
     opts = RunOptions(scene=str(scene_dir), views=(0, 1, 2), normal_model=str(model))
-    cfg = resolve("quick", {"resolution": (32, 24)})
-    scene, _ = prepare_scene(opts, cfg, tmp_path / "out")
+    config = resolve_run("quick", {"resolution": (32, 24)})
+    scene, _ = prepare_scene(opts, config, tmp_path / "out")
     assert scene.meta["prior_used"] == "model:tiny.onnx" and scene.meta["training_downscale"] == 2
     summary = scene.meta["normal_model"]
     assert not summary["cached"] and summary["folder"].startswith(str(scene_dir / "dpgs_cache" / "normal_model"))
@@ -278,7 +278,7 @@ def test_prepare_scene_uses_the_model_at_the_training_resolution(tmp_path):
         assert view.normal_prior.shape == (24, 32, 3)
         np.testing.assert_allclose(view.normal_prior, stored, atol=1e-6)
         np.testing.assert_array_equal(view.normal_prior_confidence, 1.0)
-    again, _ = prepare_scene(opts, cfg, tmp_path / "out2")
+    again, _ = prepare_scene(opts, config, tmp_path / "out2")
     assert again.meta["normal_model"]["cached"] and again.meta["normal_model"]["folder"] == summary["folder"]
 
 

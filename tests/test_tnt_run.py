@@ -14,7 +14,7 @@ import pytest
 import trimesh
 
 from dpgs_ti.cli import eval_scene
-from dpgs_ti.config import PAPER_TNT_F1, TSDF_PRESETS, SyntheticTntConfig, TNTConfig, resolve
+from dpgs_ti.config import PAPER_TNT_F1, TSDF_PRESETS, SyntheticTntConfig, TNTConfig, resolve_run
 from dpgs_ti.evaluation.tnt import find_tnt_ground_truth, scene_tau, tnt_scene_name
 
 WIDTH, HEIGHT = 64, 48
@@ -43,11 +43,12 @@ def tnt_run(tnt_scene, tmp_path_factory):
     colmap = (gt[pick] - gt_from_colmap[:3, 3]) @ np.linalg.inv(gt_from_colmap[:3, :3]).T
     out = tmp_path_factory.mktemp("tnt_run")
     init = write_ply(out / "init.ply", InitialPoints(colmap, np.full((len(pick), 3), 0.5, np.float32), "ply", "ply"))
-    cfg = resolve("quick", {"iterations": 60, "resolution": (WIDTH, HEIGHT), "gaussians": {"initial_capacity": 1 << 12},
-                            "densify": {"max_gaussians": 1 << 12},  # no growth: each recompiles (test_train.py)
-                            "tsdf": TSDF_PRESETS["2dgs_tnt"]})
+    config = resolve_run("quick", {"iterations": 60, "resolution": (WIDTH, HEIGHT),
+                                   "gaussians": {"initial_capacity": 1 << 12},
+                                   "densify": {"max_gaussians": 1 << 12},  # no growth: each recompiles (test_train.py)
+                                   "tsdf": TSDF_PRESETS["2dgs_tnt"]})
     metrics = run_scene(RunOptions(scene=str(tnt_scene), out_dir=str(out / "run"), n_views=5, init=str(init),
-                                   progress=False), cfg)
+                                   progress=False), config)
     return out / "run", metrics
 
 

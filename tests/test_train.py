@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from dpgs_ti.config import resolve
+from dpgs_ti.config import RunConfig, resolve
 
 WIDTH, HEIGHT = 64, 48
 ITERATIONS = 100
@@ -57,7 +57,7 @@ def finished_run(tiny_scene, tmp_path_factory):
     folder, _, _, init_path = tiny_scene
     out = tmp_path_factory.mktemp("run")
     metrics = run_scene(RunOptions(scene=str(folder), out_dir=str(out), init=str(init_path), progress=False),
-                        tiny_config())
+                        RunConfig(train=tiny_config()))
     return out, metrics
 
 
@@ -73,6 +73,7 @@ def test_training_learns_colour_and_depth(finished_run):
 def test_run_scene_writes_outputs_that_load(finished_run):
     from dpgs_ti.io.checkpoint import read_meta
     from dpgs_ti.io.ply import read_gaussians_ply
+    from dpgs_ti.pipeline import load_run_config
 
     out, metrics = finished_run
     for name in ("mesh.ply", "gaussians.ply", "metrics.json", "config.json", "loss_curve.png", "checkpoint.npz"):
@@ -91,6 +92,7 @@ def test_run_scene_writes_outputs_that_load(finished_run):
     assert len(mesh.faces) > 0
     assert np.linalg.norm(mesh.vertices.mean(axis=0) - np.array(loaded["scale_mat_center"])) < loaded["scale_mat_radius"]
     assert read_meta(out / "checkpoint.npz")["iteration"] == ITERATIONS
+    assert load_run_config(out) == RunConfig(train=tiny_config())  # config.json: every section, as run
 
 
 def test_held_out_views_and_the_report(finished_run):
@@ -354,10 +356,12 @@ def test_bad_scene_inputs_fail_before_any_work(tmp_path, tiny_scene):
     from dpgs_ti.pipeline import RunOptions, run_scene
 
     with pytest.raises(FileNotFoundError, match="does_not_exist"):
-        run_scene(RunOptions(scene=str(tmp_path / "does_not_exist"), out_dir=str(tmp_path / "o1")), tiny_config())
+        run_scene(RunOptions(scene=str(tmp_path / "does_not_exist"), out_dir=str(tmp_path / "o1")),
+                  RunConfig(train=tiny_config()))
     folder = tiny_scene[0]
     with pytest.raises(ValueError, match="at least 2"):
-        run_scene(RunOptions(scene=str(folder), views=(22,), out_dir=str(tmp_path / "o2")), tiny_config())
+        run_scene(RunOptions(scene=str(folder), views=(22,), out_dir=str(tmp_path / "o2")),
+                  RunConfig(train=tiny_config()))
     assert not (tmp_path / "o2" / "checkpoint.npz").exists()
 
 

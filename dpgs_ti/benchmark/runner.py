@@ -66,10 +66,10 @@ def command_settings_hash(command) -> str | None:
     argv = list(command)[len(RUN_SCENE):]
     try:
         with contextlib.redirect_stderr(io.StringIO()):
-            _, opts, cfg = parse_run(argv)
+            _, opts, config = parse_run(argv)
     except SystemExit:
         return None
-    return settings_hash(run_settings(with_defaults(opts), cfg))
+    return settings_hash(run_settings(with_defaults(opts), config))
 
 
 def metrics_match(folder: Path, command) -> bool:

@@ -27,14 +27,14 @@ def on_sigterm(signum, frame):
 
 
 def main(argv=None):
-    args, opts, cfg = parse_run(argv, description=__doc__)
+    args, opts, config = parse_run(argv, description=__doc__)
     from dpgs_ti import arch
     from dpgs_ti.pipeline import Interrupted, run_scene
 
     print(arch.init(arch=args.arch).describe(), file=sys.stderr, flush=True)
     previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:
-        metrics = run_scene(opts, cfg)
+        metrics = run_scene(opts, config)
     except Interrupted as stop:
         print(stop, file=sys.stderr)
         return 128 + stop.signum  # 130 after Ctrl-C, 143 after SIGTERM (the shell's convention)
