@@ -910,6 +910,10 @@ def resolve_run(preset: str = "paper", overrides: dict | None = None) -> RunConf
     settings at the top ({"confidence": {"tau": 0.7}}, applied as ``resolve`` does) and the other
     stages by section ({"patchmatch": {"iterations": 2}}). An unknown key raises ValueError naming it."""
     train, sections = _split_sections(overrides or {})
+    known = sorted({f.name for f in fields(TrainConfig)} | set(STAGE_SECTIONS))
+    for key in train:
+        if key not in known:  # named here, where the known keys include the stage sections
+            raise ValueError(f"RunConfig has no setting {key!r} (known: {', '.join(known)})")
     return override(RunConfig(train=resolve(preset, train)), sections)
 
 

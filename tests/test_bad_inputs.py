@@ -119,7 +119,9 @@ def test_set_reaches_the_stages_before_training(scene_dir, tmp_path, capsys, no_
     _, _, config = parse_run(["--set", "patchmatch.iterations=2", "--set", "confidence.tau=0.7"])
     assert config.patchmatch.iterations == 2 and config.train.confidence.tau == 0.7
     for setting, named in (("patchmatch.iteratons=2", "'iteratons'"), ("fusion=1", "fusion is a group"),
-                           ("random_init.num_points=many", "random_init.num_points = 'many'")):
+                           ("random_init.num_points=many", "random_init.num_points = 'many'"),
+                           ("patchmatc.iterations=2", "'patchmatc' (known: "),
+                           ("patchmatc.iterations=2", "patchmatch, pixel_rule")):
         code, err = run_cli(["--set", setting, "--out", tmp_path / "o"], capsys)
         assert code == 2 and named in err, (setting, err)
 
