@@ -123,6 +123,7 @@ class Trainer:
                              f"L_normal, L_dp, L_ds and the PGSR losses need (give --normals or switch those terms "
                              f"off)")
         self.neighbours = select_neighbours(self.cameras, cfg.neighbours)
+        self.last_neighbour = {}  # view -> the neighbour its latest step drew (diagnostics shows that pair)
         if self.has_priors:  # also when the losses are switched off: the previews show the masks
             self.confidence = ConfidenceMap(height, width, cfg.confidence)
             self.propagation = DepthPropagation(height, width, cfg.propagation)
@@ -213,6 +214,31 @@ class Trainer:
             added("ncc", total)
         return losses
 
+    def _geometric_targets(self, view: int, neighbour: int, render_neighbour: bool, dp: bool, edges: bool,
+                           pair_rng=None):
+        """The no-gradient half of the geometric terms, for reference ``view`` rendered into REF_SLOT:
+        the neighbour's depth (NEIGHBOUR_SLOT), the confidence map and the propagated depth (L_dp's
+        target) when ``dp``, the abnormal edges when ``edges`` and, given ``pair_rng``, L_ds's pairs
+        drawn from them. ``step`` and ``diagnostics`` both call it, so that the previews show what
+        training computes. The caller pauses the tape."""
+        stage = self._stage
+        cam, src = self.cameras[view], self.cameras[neighbour]
+        if render_neighbour:
+            with stage("render_neighbour"):
+                # depth only: C_geo reprojects the neighbour's depth, C_pho reads the photos
+                self.renderer.render(self.store, src, NEIGHBOUR_SLOT, color=False)
+        if dp:
+            with stage("confidence"):
+                self.confidence.compute(self.frames, self.priors, cam, view, [(src, neighbour, NEIGHBOUR_SLOT)],
+                                        ref_slot=REF_SLOT)
+            with stage("propagation"):
+                self.propagation.run(self.frames, self.confidence.mask, self.priors, cam, view, ref_slot=REF_SLOT)
+        if edges:
+            with stage("edges"):
+                self.edges.detect(self.frames, cam, view, ref_slot=REF_SLOT)
+                if pair_rng is not None:
+                    self.edges.sample_pairs(self.frames, pair_rng)
+
     def step(self) -> StepRecord:
         it = self.iteration + 1  # 1-based, as 3DGS counts
         t0 = time.perf_counter()
@@ -232,22 +258,8 @@ class Trainer:
         with tape:
             with stage("render"):
                 self.renderer.render(self.store, cam, REF_SLOT, sh_degree=sh_degree)
-            if uses_neighbour:
-                with tape_paused(), stage("render_neighbour"):
-                    # depth only: C_geo reprojects the neighbour's depth, C_pho reads the photos
-                    self.renderer.render(self.store, src, NEIGHBOUR_SLOT, color=False)
-            if terms["dp"]:
-                with tape_paused():
-                    with stage("confidence"):
-                        self.confidence.compute(self.frames, self.priors, cam, view,
-                                                [(src, neighbour, NEIGHBOUR_SLOT)], ref_slot=REF_SLOT)
-                    with stage("propagation"):
-                        self.propagation.run(self.frames, self.confidence.mask, self.priors, cam, view,
-                                             ref_slot=REF_SLOT)
-            if terms["ds"]:
-                with tape_paused(), stage("edges"):
-                    self.edges.detect(self.frames, cam, view, ref_slot=REF_SLOT)
-                    self.edges.sample_pairs(self.frames, self.rng)
+            with tape_paused():
+                self._geometric_targets(view, neighbour, uses_neighbour, terms["dp"], terms["ds"], self.rng)
             if terms["geo"] or terms["ncc"]:  # on the tape: its backward carries L_ncc's gradient
                 with stage("pgsr_prepare"):
                     self.multiview.prepare(self.frames, self.priors, cam, view, src, neighbour, NEIGHBOUR_SLOT,
@@ -275,6 +287,7 @@ class Trainer:
             if self.store.count == 0:
                 raise RuntimeError(f"iteration {it}: pruning removed every Gaussian ({event})")
         self.iteration = it
+        self.last_neighbour[view] = neighbour
         record = StepRecord(it, view, neighbour if uses_neighbour else None, losses, self.store.count,
                             time.perf_counter() - t0)
         self.history.records.append(record)
@@ -303,13 +316,9 @@ class Trainer:
         out = self.render_view(view, REF_SLOT)
         out = {k: np.array(v) for k, v in out.items()}
         if self.has_priors:
-            cam = self.cameras[view]
-            neighbour = self.neighbours[view][0]
-            self.renderer.render(self.store, self.cameras[neighbour], NEIGHBOUR_SLOT)
-            self.confidence.compute(self.frames, self.priors, cam, view,
-                                    [(self.cameras[neighbour], neighbour, NEIGHBOUR_SLOT)], ref_slot=REF_SLOT)
-            self.propagation.run(self.frames, self.confidence.mask, self.priors, cam, view, ref_slot=REF_SLOT)
-            self.edges.detect(self.frames, cam, view, ref_slot=REF_SLOT)
+            # the neighbour the last step on this view drew (the first before any)
+            neighbour = self.last_neighbour.get(view, self.neighbours[view][0])
+            self._geometric_targets(view, neighbour, render_neighbour=True, dp=True, edges=True)
             out["confidence"] = self.confidence.to_numpy()["conf"]
             out["confidence_mask"] = self.confidence.to_numpy()["mask"]
             out["propagated_mask"] = self.propagation.to_numpy()["mask"]

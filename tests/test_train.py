@@ -306,6 +306,23 @@ def test_previews_of_an_rgb_only_run_show_the_masks(trainer, tiny_scene):
     assert np.all(shown["propagated_mask"][shown["confidence_mask"].astype(bool)])  # propagation keeps its anchors
 
 
+def test_previews_show_the_pair_that_training_drew(trainer, monkeypatch):
+    """diagnostics computes a view's confidence against the neighbour that view's latest step drew,
+    not a fixed one (with several neighbours per view, step draws among them)."""
+    drawn = next(v for v in range(trainer.n_views) if v not in (0, trainer.neighbours[0][0]))
+    monkeypatch.setattr(trainer, "last_neighbour", {0: drawn})
+    sources = []
+    compute = trainer.confidence.compute
+
+    def recording(frames, priors, camera, view, neighbours, **kwargs):
+        sources.append((view, [index for _, index, _ in neighbours]))
+        return compute(frames, priors, camera, view, neighbours, **kwargs)
+
+    monkeypatch.setattr(trainer.confidence, "compute", recording)
+    trainer.diagnostics(0)
+    assert sources == [(0, [drawn])]
+
+
 def test_opacity_decay_switch_changes_the_update(trainer, tmp_path):
     from dpgs_ti.io.checkpoint import load_checkpoint, save_checkpoint
 
