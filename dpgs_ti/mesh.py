@@ -289,7 +289,7 @@ def triangle_cells(verts: np.ndarray, tris: np.ndarray, n_cells: tuple) -> np.nd
     return np.minimum(cell, np.asarray(n_cells, dtype=np.int64) - 1)
 
 
-def extract_mesh(volume: TSDFVolume, cfg: TSDFConfig = TSDFConfig()) -> trimesh.Trimesh:
+def mesh_from_tsdf(volume: TSDFVolume, cfg: TSDFConfig = TSDFConfig()) -> trimesh.Trimesh:
     """Marching cubes of the TSDF's zero level, then the component filter.
 
     Returns a trimesh.Trimesh in the volume's units (outward face winding, vertex colours when the

@@ -6,7 +6,7 @@ says (input size, padding, normalisation, layout; presets in ``config.NORMAL_MOD
 turns each output into a prior of ours: the padding cropped off, resized to the view's training
 resolution, mapped to [-1, 1], converted to OpenCV camera axes, renormalised and turned to face the
 camera. The maps are written as ``<view name>.npy``, (H, W, 3) float32, the format
-``scenes.priors.load_normal_prior`` reads with frame "camera" and axes "opencv" (a zero vector, where
+``scenes.normal_prior_files.load_normal_prior`` reads with frame "camera" and axes "opencv" (a zero vector, where
 the model gave no direction, carries no prior), into the cache folder
 ``cache_root/<model stem>-<key>/``. The key hashes the model file's bytes, the settings, and each
 view's name, photo and both cameras, so a second run on the same scene with the same model reuses the
@@ -27,7 +27,7 @@ import numpy as np
 
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import NormalModelConfig
-from scenes.priors import axes_matrix
+from scenes.normal_prior_files import axes_matrix
 
 LAYOUTS = ("NCHW", "NHWC")
 RESIZES = ("stretch", "fit")

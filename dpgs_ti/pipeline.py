@@ -129,7 +129,7 @@ def run_normal_model(opts: RunOptions, scene, probe, folder: Path, out_dir: Path
     from dpgs_ti import arch
     from dpgs_ti.config import normal_model_preset
     from dpgs_ti.normal_model import estimate_normals
-    from scenes.priors import attach_normal_priors
+    from scenes.normal_prior_files import attach_normal_priors
 
     config = normal_model_preset(opts.normal_model_preset, opts.normal_model_overrides)
     cache = folder / "dpgs_cache" / "normal_model"
@@ -171,7 +171,7 @@ def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path):
     them, run with config.patchmatch and config.fusion. Fails before any training work with a
     message naming the bad input."""
     from scenes.colmap import is_colmap_folder
-    from scenes.priors import attach_normal_priors
+    from scenes.normal_prior_files import attach_normal_priors
 
     if opts.scene is None:
         from scenes.synthetic import make_scene
@@ -370,7 +370,7 @@ def extract_mesh(render_view, cameras, scene, cfg: TrainConfig):
 
     render_view(v) -> the outputs of view v as numpy (alpha, depth in unit-sphere units, color);
     cameras: the views' unit-frame cameras."""
-    from dpgs_ti.mesh import extract_mesh as marching_cubes
+    from dpgs_ti.mesh import mesh_from_tsdf as marching_cubes
     from dpgs_ti.mesh import fuse_tsdf
     from dpgs_ti.resolution import apply_pixel_rule
 

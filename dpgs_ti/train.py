@@ -10,7 +10,7 @@ Each iteration (README "Training loop"):
    L_rgb + 0.5 L_dp + 0.03 L_ds + 0.1 L_normal + 100 L_scale (each from its start iteration, each
    switchable for the ablations); s itself is not supervised in that iteration. The benchmark's
    PGSR-style baseline (LossConfig.use_pgsr_multiview, normally with L_dp off) renders s the same
-   way and adds PGSR's L_geo and L_ncc of r against s instead (dpgs_ti.mvs.multiview_losses);
+   way and adds PGSR's L_geo and L_ncc of r against s instead (dpgs_ti.losses.pgsr_multiview);
 3. back-propagate, accumulate densification statistics, decay opacities (Binocular3DGS, before the
    step), Adam step, densify/prune on schedule, checkpoint on schedule.
 Training runs in the unit-sphere frame given by scene.scale_mat.
@@ -31,9 +31,9 @@ from dpgs_ti.camera import Camera
 from dpgs_ti.config import TrainConfig
 from dpgs_ti.densify import accumulate_stats, decay_due, decay_opacity, densify_and_prune, densify_due, \
     init_from_points, stats_due
-from dpgs_ti.losses import PhotometricLoss, ScaleFlattening
-from dpgs_ti.mvs import (AbnormalEdges, ConfidenceMap, DepthPropagation, MultiViewLosses, NormalPriorLoss, ViewPriors,
-                         add_depth_propagation_loss, add_edge_smoothing_loss, select_neighbours)
+from dpgs_ti.losses import (MultiViewLosses, NormalPriorLoss, PhotometricLoss, ScaleFlattening,
+                            add_depth_propagation_loss, add_edge_smoothing_loss)
+from dpgs_ti.mvs import AbnormalEdges, ConfidenceMap, DepthPropagation, ViewPriors, select_neighbours
 from dpgs_ti.optim import Adam, active_sh_degree
 from dpgs_ti.resolution import apply_pixel_rule
 from dpgs_ti.render import Renderer

@@ -10,7 +10,7 @@ import numpy as np
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import NormalPriorConfig, SceneLoadConfig
 from scenes import imageio
-from scenes.priors import NormalSource, find_prior_file, load_normal_prior
+from scenes.normal_prior_files import NormalSource, find_prior_file, load_normal_prior
 from scenes.scene import View
 
 

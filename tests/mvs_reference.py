@@ -9,7 +9,7 @@ from scipy.ndimage import map_coordinates
 
 from dpgs_ti.camera import Camera
 from dpgs_ti.mvs.analytic import Plane, Sphere, fill_frame, render
-from dpgs_ti.mvs.priors import ViewPriors
+from dpgs_ti.mvs.view_priors import ViewPriors
 from fields.frame import FrameBuffers
 
 WIDTH, HEIGHT = 64, 48

@@ -15,7 +15,7 @@ LAYERS = (
                     "dpgs_ti.io.checkpoint", "dpgs_ti.io.ply")),
     ("fields", ("fields", "fields.frame", "fields.gaussians", "fields.zeroing")),
     ("scenes", ("scenes", "scenes.assemble", "scenes.cli", "scenes.colmap", "scenes.dtu", "scenes.imageio",
-                "scenes.init_points", "scenes.load", "scenes.motorcycle", "scenes.priors", "scenes.scene",
+                "scenes.init_points", "scenes.load", "scenes.motorcycle", "scenes.normal_prior_files", "scenes.scene",
                 "scenes.synthetic", "scenes.synthetic.catalogue", "scenes.synthetic.degrade",
                 "scenes.synthetic.groundtruth", "scenes.synthetic.raster", "scenes.synthetic.rig",
                 "scenes.synthetic.texture", "scenes.synthetic.views", "scenes.synthetic.write_dtu",
@@ -24,10 +24,10 @@ LAYERS = (
                 "dpgs_ti.render.project")),
     # the normal priors' estimators: PatchMatch and the learned model
     ("mvs", ("dpgs_ti.mvs", "dpgs_ti.mvs.analytic", "dpgs_ti.mvs.confidence", "dpgs_ti.mvs.edges",
-             "dpgs_ti.mvs.fusion", "dpgs_ti.mvs.geometry", "dpgs_ti.mvs.losses", "dpgs_ti.mvs.multiview_losses",
-             "dpgs_ti.mvs.neighbours", "dpgs_ti.mvs.patchmatch", "dpgs_ti.mvs.priors", "dpgs_ti.mvs.propagation",
-             "dpgs_ti.normal_model")),
-    ("losses", ("dpgs_ti.losses",)),
+             "dpgs_ti.mvs.fusion", "dpgs_ti.mvs.geometry", "dpgs_ti.mvs.neighbours", "dpgs_ti.mvs.patchmatch",
+             "dpgs_ti.mvs.propagation", "dpgs_ti.mvs.view_priors", "dpgs_ti.normal_model")),
+    ("losses", ("dpgs_ti.losses", "dpgs_ti.losses.geometric", "dpgs_ti.losses.pgsr_multiview",
+                "dpgs_ti.losses.photometric", "dpgs_ti.losses.scale_flattening")),
     ("train", ("dpgs_ti.train", "dpgs_ti.densify", "dpgs_ti.optim", "dpgs_ti.resolution")),
     ("mesh", ("dpgs_ti.mesh",)),
     ("evaluation", ("dpgs_ti.evaluation", "dpgs_ti.evaluation.culling", "dpgs_ti.evaluation.dtu",
@@ -114,5 +114,5 @@ def test_a_back_arrow_is_found_at_module_level_in_a_function_and_relative():
         ("dpgs_ti.camera", "tools.run_scene", "scripts and tests are no part of the packages")]
     # a name imported from a module is that module; a package's own import of its parts is fine
     assert back_arrows({"fields.frame": ("from scenes.scene import Scene\n", False),
-                        "dpgs_ti.mvs": ("from .priors import ViewPriors\n", True)}) == [
+                        "dpgs_ti.mvs": ("from .view_priors import ViewPriors\n", True)}) == [
         ("fields.frame", "scenes", "fields imports scenes"), ("fields.frame", "scenes.scene", "fields imports scenes")]

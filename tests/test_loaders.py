@@ -12,7 +12,7 @@ from tests.plane_scene import SCALE_MAT, plane_cameras, render_plane, write_colm
 from scenes import load_scene
 from scenes.colmap import load_colmap, uniform_view_indices
 from scenes.dtu import camera_from_world_mat, load_dtu
-from scenes.priors import NormalSource, axes_matrix, load_normal_prior
+from scenes.normal_prior_files import NormalSource, axes_matrix, load_normal_prior
 
 W, H = 64, 48
 

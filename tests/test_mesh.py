@@ -6,7 +6,7 @@ from skimage.measure import marching_cubes
 
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import TSDFConfig, tsdf_preset
-from dpgs_ti.mesh import extract_mesh, filter_components, fuse_tsdf, mesh_to_world, triangle_cells
+from dpgs_ti.mesh import filter_components, fuse_tsdf, mesh_from_tsdf, mesh_to_world, triangle_cells
 
 RADIUS = 0.5
 CFG = TSDFConfig(voxel_size=0.02, sdf_trunc=0.08, keep_components=0, min_component_faces=1)
@@ -113,7 +113,7 @@ def test_bricks_cover_every_band_voxel(sphere_scene):
 
 def test_mesh_lies_on_the_sphere(sphere_scene):
     *_, volume = sphere_scene
-    mesh = extract_mesh(volume, CFG)
+    mesh = mesh_from_tsdf(volume, CFG)
     r = np.linalg.norm(mesh.vertices, axis=1)
     assert len(mesh.faces) > 2000
     assert np.abs(r - RADIUS).mean() < 0.2 * CFG.voxel_size
@@ -129,8 +129,8 @@ def test_no_seams_between_chunks(sphere_scene):
     """One brick per chunk (many chunk borders) and one chunk for everything give the same mesh,
     and every edge is shared by at most two faces."""
     *_, volume = sphere_scene
-    fine = extract_mesh(volume, TSDFConfig(**{**CFG.__dict__, "chunk_bricks": 1}))
-    whole = extract_mesh(volume, TSDFConfig(**{**CFG.__dict__, "chunk_bricks": 16}))
+    fine = mesh_from_tsdf(volume, TSDFConfig(**{**CFG.__dict__, "chunk_bricks": 1}))
+    whole = mesh_from_tsdf(volume, TSDFConfig(**{**CFG.__dict__, "chunk_bricks": 16}))
     assert len(fine.faces) == len(whole.faces) and len(fine.vertices) == len(whole.vertices)
     np.testing.assert_allclose(np.sort(fine.vertices, axis=0), np.sort(whole.vertices, axis=0), atol=1e-12)
     for mesh in (fine, whole):
@@ -151,7 +151,7 @@ def test_noisy_depth_no_seams_and_manifold():
     depths = [np.where(d > 0, d + rng.normal(0, 0.6 * CFG.voxel_size, d.shape), 0.0)
               for d in (sphere_depth(c, np.zeros(3), RADIUS) for c in cams)]
     volume = fuse_tsdf(depths, cams, cfg=CFG)
-    meshes = [extract_mesh(volume, TSDFConfig(**{**CFG.__dict__, "chunk_bricks": k})) for k in (1, 3, 16)]
+    meshes = [mesh_from_tsdf(volume, TSDFConfig(**{**CFG.__dict__, "chunk_bricks": k})) for k in (1, 3, 16)]
     for mesh in meshes[1:]:
         assert len(mesh.faces) == len(meshes[0].faces) and len(mesh.vertices) == len(meshes[0].vertices)
         np.testing.assert_allclose(np.sort(mesh.vertices, axis=0), np.sort(meshes[0].vertices, axis=0), atol=1e-12)
@@ -168,7 +168,7 @@ def test_unobserved_cells_make_no_faces():
     mask = np.zeros(depths[0].shape, dtype=bool)
     mask[:, :40] = True
     volume = fuse_tsdf(depths, cams[:1], masks=[mask], cfg=CFG)
-    mesh = extract_mesh(volume, CFG)
+    mesh = mesh_from_tsdf(volume, CFG)
     uv, _ = cams[0].project(mesh.vertices)
     assert len(mesh.faces) > 200 and uv[:, 0].max() < 40.5
 
@@ -230,7 +230,7 @@ def test_ply_round_trip_and_world_transform(sphere_scene, tmp_path):
     import trimesh
 
     *_, volume = sphere_scene
-    mesh = extract_mesh(volume, CFG)
+    mesh = mesh_from_tsdf(volume, CFG)
     scale_mat = np.diag([250.0, 250.0, 250.0, 1.0])
     scale_mat[:3, 3] = [10.0, -20.0, 600.0]
     world = mesh_to_world(mesh, scale_mat)

@@ -1,4 +1,4 @@
-"""PGSR's L_geo and L_ncc (dpgs_ti.mvs.multiview_losses) on the analytic tilted plane seen by two
+"""PGSR's L_geo and L_ncc (dpgs_ti.losses.pgsr_multiview) on the analytic tilted plane seen by two
 cameras: values against the float64 numpy twin (tests/mvs_reference.py), gradients against central
 differences of the twin with the forward pass's masks and detached weights held fixed, and a few
 gradient steps on the frame buffers that bring a displaced plane back."""
@@ -10,7 +10,7 @@ import taichi as ti
 from dpgs_ti import arch
 from dpgs_ti.config import ConfidenceConfig, GeometryLossConfig
 from dpgs_ti.mvs.analytic import fill_frame
-from dpgs_ti.mvs.multiview_losses import MultiViewLosses
+from dpgs_ti.losses.pgsr_multiview import MultiViewLosses
 import tests.mvs_reference as ref_impl
 from tests.mvs_reference import HEIGHT, TILTED_PLANE, WIDTH, TwoViewScene
 

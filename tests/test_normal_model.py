@@ -21,7 +21,7 @@ from dpgs_ti.camera import Camera
 from dpgs_ti.config import NormalModelConfig, normal_model_preset
 from dpgs_ti.normal_model import NetworkFrame, estimate_normals
 from dpgs_ti.pipeline import RunOptions, choose_normal_prior, prepare_scene
-from scenes.priors import attach_normal_priors
+from scenes.normal_prior_files import attach_normal_priors
 from scenes.scene import View
 
 W_SRC, H_SRC = 80, 60  # the photos the network sees

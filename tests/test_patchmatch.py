@@ -14,7 +14,7 @@ from dpgs_ti.mvs.patchmatch import PatchMatchStereo, run_patchmatch, view_depth_
 from scenes.init_points import initial_points, ply_points
 from scenes.load import load_scene
 from scenes.motorcycle import load_motorcycle
-from scenes.priors import load_normal_prior
+from scenes.normal_prior_files import load_normal_prior
 from scenes.synthetic import make_scene
 from tests.patchmatch_reference import agreeing_views, plane_cost
 

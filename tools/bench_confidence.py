@@ -51,7 +51,8 @@ def main():
     import taichi as ti
 
     from dpgs_ti.config import ConfidenceConfig, EdgeConfig, GeometryLossConfig, PropagationConfig
-    from dpgs_ti.mvs import (AbnormalEdges, ConfidenceMap, DepthPropagation, ViewPriors, add_edge_smoothing_loss)
+    from dpgs_ti.losses import add_edge_smoothing_loss
+    from dpgs_ti.mvs import AbnormalEdges, ConfidenceMap, DepthPropagation, ViewPriors
     from dpgs_ti.mvs.analytic import fill_frame
     from fields.frame import FrameBuffers
 

@@ -72,7 +72,7 @@ def main():
     from dpgs_ti.config import TSDFConfig
     from dpgs_ti.evaluation.culling import cull_fatesgs
     from dpgs_ti.evaluation.dtu import evaluate_dtu, load_ground_truth
-    from dpgs_ti.mesh import extract_mesh, fuse_tsdf
+    from dpgs_ti.mesh import fuse_tsdf, mesh_from_tsdf
     from scenes.dtu import load_dtu
 
     result = {"arch": settings.arch, "dtype": settings.dtype, "runs": args.runs, "cpu_count": os.cpu_count()}
@@ -99,7 +99,7 @@ def main():
             t = time.perf_counter()
             volume = fuse_tsdf(depths, cams, colors=colors, masks=masks, cfg=cfg)
             t_fuse = time.perf_counter() - t
-            mesh = extract_mesh(volume, cfg)
+            mesh = mesh_from_tsdf(volume, cfg)
             splits.append((t_fuse, time.perf_counter() - t - t_fuse))
             return volume, mesh
 

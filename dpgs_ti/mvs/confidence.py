@@ -19,7 +19,7 @@ from dpgs_ti import arch
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import ConfidenceConfig
 from dpgs_ti.mvs.geometry import PairArgs, patch_ncc, plane_homography, reprojection_error
-from dpgs_ti.mvs.priors import ViewPriors, check_view
+from dpgs_ti.mvs.view_priors import ViewPriors, check_view
 
 
 @ti.kernel

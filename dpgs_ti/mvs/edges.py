@@ -23,7 +23,7 @@ import taichi as ti
 
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import EdgeConfig
-from dpgs_ti.mvs.priors import ViewPriors, check_view
+from dpgs_ti.mvs.view_priors import ViewPriors, check_view
 
 
 @ti.kernel

@@ -1,6 +1,6 @@
 """Geometric consistency filtering of PatchMatch depth maps across views, fusion into a coloured
 point cloud with normals (the analogue of COLMAP's stereo_fusion), and the export of the per-view
-normal maps in the normal-prior format of ``scenes.priors`` [issue 8].
+normal maps in the normal-prior format of ``scenes.normal_prior_files`` [issue 8].
 
 A reference pixel p with matching cost <= ``max_cost`` goes through its depth to the nearest pixel
 p_s of each other view s that was run. The two agree when p_s also has cost <= ``max_cost`` and
@@ -167,7 +167,7 @@ def write_fused_ply(path, cloud: FusedCloud) -> Path:
 def export_normal_priors(cloud: FusedCloud, names: list[str], folder) -> list[Path]:
     """Write each view's fused normal map as ``folder/<name>.npy``, (H, W, 4) float32: camera-frame
     unit normal facing the camera and its confidence (0 and a zero normal where not consistent), the
-    format ``scenes.priors.load_normal_prior`` reads with frame="camera", axes="opencv"."""
+    format ``scenes.normal_prior_files.load_normal_prior`` reads with frame="camera", axes="opencv"."""
     if len(names) != len(cloud.normal_maps):
         raise ValueError(f"export_normal_priors: {len(names)} names for {len(cloud.normal_maps)} views")
     folder = Path(folder)

@@ -30,7 +30,7 @@ from dpgs_ti import arch
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import PatchMatchConfig
 from dpgs_ti.mvs.geometry import mat3, patch_ncc, pixel_ray, plane_homography, relative_pose, vec3
-from dpgs_ti.mvs.priors import GREY_WEIGHTS
+from dpgs_ti.mvs.view_priors import GREY_WEIGHTS
 
 MAX_SOURCES = 4  # source views per reference view (the top-k insertion list is unrolled to this)
 NEIGHBOUR_CANDIDATES = 8  # 4 directions x (distance 1, far_offset)

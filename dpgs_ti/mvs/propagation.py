@@ -17,7 +17,7 @@ from dpgs_ti import arch
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import PropagationConfig
 from dpgs_ti.mvs.geometry import mat3, pixel_ray
-from dpgs_ti.mvs.priors import ViewPriors, check_view
+from dpgs_ti.mvs.view_priors import ViewPriors, check_view
 
 
 @ti.kernel

@@ -1,15 +1,13 @@
-"""Colour losses and the scale-flattening term, differentiated inside ``ti.ad.Tape``.
+"""The colour loss L_rgb = 0.8 L1 + 0.2 (1 - SSIM), differentiated inside ``ti.ad.Tape``.
 
-Every ``add_*`` adds its weighted term to a caller-owned 0-D loss field (``needs_grad=True``) and is
-meant to run inside the training step's ``ti.ad.Tape(loss)``, whose backward then writes
-
-* L_rgb = 0.8 L1 + 0.2 (1 - SSIM) into ``FrameBuffers.color.grad`` of slot 0 (the view rendered
-  with gradients), whence the renderer's backward takes it;
-* the scale-flattening term into ``GaussianStore.log_scale.grad``.
+``PhotometricLoss.add`` adds its weighted term to a caller-owned 0-D loss field (``needs_grad=True``)
+and is meant to run inside the training step's ``ti.ad.Tape(loss)``, whose backward then writes the
+gradient into ``FrameBuffers.color.grad`` of slot 0 (the view rendered with gradients), whence the
+renderer's backward takes it.
 
 SSIM is 3DGS's: an 11x11 Gaussian window (sigma 1.5) applied with zero padding, C1 = 0.01^2,
 C2 = 0.03^2, averaged over pixels and channels. The window is separable and applied as a row pass
-and a column pass. The L1 term, the SSIM average and the scale term are differentiated by Taichi's
+and a column pass. The L1 term and the SSIM average are differentiated by Taichi's
 autodiff; the SSIM map itself has a hand-written backward (``ti.ad.grad_replaced``): Taichi's
 adjoint of a blur scatters every tap with an atomic add and ran 20x slower than the forward,
 while the adjoint of a correlation with a symmetric window is the same correlation, a gather:
@@ -258,44 +256,3 @@ class PhotometricLoss:
         _squared_error_sum(self.frames.color, self.gt, view, height, width, self.sums)
         mse = float(self.sums[2]) / (3.0 * height * width)
         return math.inf if mse == 0.0 else -10.0 * math.log10(mse)
-
-
-@ti.kernel
-def _count_visible(radius: ti.template(), slot: ti.i32, n: ti.i32, count: ti.template()):
-    for i in range(n):
-        if radius[slot, i] > 0:
-            count[None] += 1
-
-
-@ti.kernel
-def _add_min_scale(log_scale: ti.template(), radius: ti.template(), slot: ti.i32, n: ti.i32,
-                   count: ti.template(), weight: float, loss: ti.template()):
-    for i in range(n):
-        if radius[slot, i] > 0:
-            s = ti.exp(log_scale[i])
-            loss[None] += weight / count[None] * ti.min(s[0], s[1], s[2])
-
-
-class ScaleFlattening:
-    """PGSR's flattening term: weight * mean over the Gaussians visible in ``slot`` (projected
-    radius > 0) of min(exp(log_scale)) (scene units of the training frame; default weight 100)."""
-
-    def __init__(self, cfg: LossConfig):
-        self.cfg = cfg
-        self.visible = ti.field(ti.i32, shape=())
-
-    def add(self, loss, store, projected, slot: int = 0, weight: float = 1.0) -> int:
-        """loss += weight * scale_weight * mean min scale; returns the number of visible Gaussians
-        (nothing is added when none is visible)."""
-        if projected.capacity < store.count:
-            raise ValueError(f"projected buffers hold {projected.capacity} Gaussians, the store {store.count}")
-        ti.ad.no_grad(self._count)(projected, slot, store.count)
-        visible = int(self.visible[None])
-        if visible > 0:
-            _add_min_scale(store.params["log_scale"], projected.radius, slot, store.count, self.visible,
-                           weight * self.cfg.scale_weight, loss)
-        return visible
-
-    def _count(self, projected, slot, n):
-        self.visible[None] = 0
-        _count_visible(projected.radius, slot, n, self.visible)

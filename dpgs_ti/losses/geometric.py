@@ -14,7 +14,7 @@ import taichi as ti
 from dpgs_ti.camera import Camera
 from dpgs_ti.mvs.edges import AbnormalEdges
 from dpgs_ti.mvs.geometry import mat3, pixel_ray
-from dpgs_ti.mvs.priors import ViewPriors, check_view
+from dpgs_ti.mvs.view_priors import ViewPriors, check_view
 from dpgs_ti.mvs.propagation import DepthPropagation
 
 

@@ -55,7 +55,7 @@ from dpgs_ti.camera import Camera
 from dpgs_ti.config import ConfidenceConfig, GeometryLossConfig
 from dpgs_ti.mvs.geometry import (PairArgs, apply_homography, bilinear, bilinear_with_gradient, patch_inside,
                                   patch_sums, pixel_ray, plane_homography, reprojection_error, signed_ncc)
-from dpgs_ti.mvs.priors import ViewPriors, check_view
+from dpgs_ti.mvs.view_priors import ViewPriors, check_view
 
 GEO, NCC = 0, 1  # entries of the valid-pixel counter
 
