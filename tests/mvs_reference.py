@@ -8,8 +8,8 @@ import numpy as np
 from scipy.ndimage import map_coordinates
 
 from dpgs_ti.camera import Camera
-from dpgs_ti.mvs.analytic import Plane, Sphere, fill_frame, render
 from dpgs_ti.mvs.view_priors import ViewPriors
+from dpgs_ti.testing.analytic import Plane, Sphere, fill_frame, render
 from fields.frame import FrameBuffers
 
 WIDTH, HEIGHT = 64, 48

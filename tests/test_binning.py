@@ -10,7 +10,7 @@ import pytest
 import taichi as ti
 
 from dpgs_ti.render.binning import binning_kernels, box_reached
-from tests.reference_render import project_ref
+from dpgs_ti.testing.reference_render import project_ref
 from tests.test_render_forward import CHANNELS, odd_camera, random_gaussians, render
 from tests.test_render_rows import grazing_flat_gaussians, parameter_gradients
 

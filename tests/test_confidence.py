@@ -7,7 +7,7 @@ import pytest
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import ConfidenceConfig, NeighbourConfig
 from dpgs_ti.mvs import ConfidenceMap, ViewPriors, select_neighbours
-from dpgs_ti.mvs.analytic import fill_frame
+from dpgs_ti.testing.analytic import fill_frame
 import tests.mvs_reference as ref_impl
 from tests.mvs_reference import HEIGHT, SPHERE, TILTED_PLANE, WIDTH, TwoViewScene, grey_image
 
@@ -192,7 +192,7 @@ def test_neighbour_selection_needs_two_cameras():
 
 
 def test_normals_from_depth_and_splatted_depth_match_the_exact_plane(plane):
-    from dpgs_ti.mvs.geometry import depth_normals, splat_depth
+    from dpgs_ti.testing.depth_maps import depth_normals, splat_depth
 
     r0, r1 = plane.renders[:2]
     normal = depth_normals(r0["depth"], plane.cams[0])
@@ -208,7 +208,7 @@ def test_normals_from_depth_and_splatted_depth_match_the_exact_plane(plane):
 
 def test_motorcycle_ground_truth_depth_is_confident_and_half_a_pixel_off_is_not():
     """The real Middlebury pair (skimage): GT depth as the rendering, the right depth splatted."""
-    from dpgs_ti.mvs.geometry import depth_normals, splat_depth
+    from dpgs_ti.testing.depth_maps import depth_normals, splat_depth
     from fields.frame import FrameBuffers
     from scenes.motorcycle import load_motorcycle
 

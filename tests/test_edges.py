@@ -9,7 +9,7 @@ from dpgs_ti import arch
 from dpgs_ti.config import EdgeConfig, GeometryLossConfig
 from dpgs_ti.losses import NormalPriorLoss, add_edge_smoothing_loss
 from dpgs_ti.mvs import AbnormalEdges, ViewPriors
-from dpgs_ti.mvs.analytic import fill_frame
+from dpgs_ti.testing.analytic import fill_frame
 import tests.mvs_reference as ref_impl
 from tests.mvs_reference import HEIGHT, SPHERE, TILTED_PLANE, WIDTH, TwoViewScene, grey_image
 

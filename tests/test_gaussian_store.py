@@ -57,7 +57,7 @@ def test_compaction_keeps_order_and_alignment():
 
 def test_rendering_follows_the_store_after_growth(renderer):
     from dpgs_ti.camera import Camera
-    from tests.reference_render import render_ref
+    from dpgs_ti.testing.reference_render import render_ref
 
     rng = np.random.default_rng(2)
     store = GaussianStore(2, sh_degree=0)

@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 import trimesh
 
+from dpgs_ti.testing.init_quality import relative_depth_errors, surface_distances
 from scenes import load_scene
-from scenes.init_points import colmap_points, relative_depth_errors, surface_distances
+from scenes.init_points import colmap_points
 from scenes.synthetic import make_scene
 
 WIDTH, HEIGHT = 400, 300  # 320x240 gives ~300 points, too close to the "few hundred" bar

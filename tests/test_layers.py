@@ -1,6 +1,7 @@
 """The import direction: every module of the packages dpgs_ti, fields and scenes has a layer (LAYERS,
 lowest first) and imports only modules of its own layer or a lower one, never tools/ or tests/
-(scripts and tests sit on top of the packages). Module-level and function-local imports count
+(scripts and tests sit on top of the packages). The scripts of tools/ import the packages' modules
+of the table only: not tests/, not each other. Module-level and function-local imports count
 alike: both run. A new module joins the table where its imports put it."""
 
 import ast
@@ -8,7 +9,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("dpgs_ti", "fields", "scenes")
-OUTSIDE = ("tools", "tests")  # what no package module may import
+OUTSIDE = ("tools", "tests")  # what no package module nor script may import
 
 LAYERS = (
     ("core types", ("dpgs_ti", "dpgs_ti.arch", "dpgs_ti.camera", "dpgs_ti.config", "dpgs_ti.rotations", "dpgs_ti.io",
@@ -23,7 +24,7 @@ LAYERS = (
     ("render", ("dpgs_ti.render", "dpgs_ti.render.binning", "dpgs_ti.render.blend", "dpgs_ti.render.blend_rows",
                 "dpgs_ti.render.project")),
     # the normal priors' estimators: PatchMatch and the learned model
-    ("mvs", ("dpgs_ti.mvs", "dpgs_ti.mvs.analytic", "dpgs_ti.mvs.confidence", "dpgs_ti.mvs.edges",
+    ("mvs", ("dpgs_ti.mvs", "dpgs_ti.mvs.confidence", "dpgs_ti.mvs.edges",
              "dpgs_ti.mvs.fusion", "dpgs_ti.mvs.geometry", "dpgs_ti.mvs.neighbours", "dpgs_ti.mvs.patchmatch",
              "dpgs_ti.mvs.propagation", "dpgs_ti.mvs.view_priors", "dpgs_ti.normal_model")),
     ("losses", ("dpgs_ti.losses", "dpgs_ti.losses.geometric", "dpgs_ti.losses.pgsr_multiview",
@@ -35,10 +36,13 @@ LAYERS = (
     ("run", ("dpgs_ti.pipeline", "dpgs_ti.preflight", "dpgs_ti.provenance", "dpgs_ti.remesh", "dpgs_ti.report",
              "dpgs_ti.error_map", "dpgs_ti.run_command")),
     ("benchmark", ("dpgs_ti.benchmark", "dpgs_ti.benchmark.plots", "dpgs_ti.benchmark.report",
-                   "dpgs_ti.benchmark.runner", "dpgs_ti.benchmark.suites", "dpgs_ti.benchmark.tnt",
-                   "dpgs_ti.benchmarking", "dpgs_ti.bench_scenes")),
+                   "dpgs_ti.benchmark.runner", "dpgs_ti.benchmark.suites", "dpgs_ti.benchmark.tnt")),
     ("cli", ("dpgs_ti.cli", "dpgs_ti.cli.benchmark", "dpgs_ti.cli.eval_scene", "dpgs_ti.cli.make_scene",
              "dpgs_ti.cli.remesh_run", "dpgs_ti.cli.run_scene")),
+    # test and benchmark support, for tests/ and tools/: on top, so that no module of a run imports it
+    ("testing", ("dpgs_ti.testing", "dpgs_ti.testing.analytic", "dpgs_ti.testing.depth_maps",
+                 "dpgs_ti.testing.gaussian_scenes", "dpgs_ti.testing.init_quality", "dpgs_ti.testing.reference_render",
+                 "dpgs_ti.testing.timing")),
 )
 LAYER_OF = {module: rank for rank, (_, modules) in enumerate(LAYERS) for module in modules}
 
@@ -52,6 +56,11 @@ def package_sources() -> dict:
             is_package = parts[-1] == "__init__"
             sources[".".join(parts[:-1] if is_package else parts)] = (path.read_text(), is_package)
     return sources
+
+
+def script_sources() -> dict:
+    """{"tools.<name>": (source text, False)} of every script of tools/: above every layer."""
+    return {f"tools.{path.stem}": (path.read_text(), False) for path in sorted((ROOT / "tools").glob("*.py"))}
 
 
 def imported_modules(name: str, source: str, is_package: bool, known) -> set:
@@ -76,13 +85,13 @@ def imported_modules(name: str, source: str, is_package: bool, known) -> set:
 
 def back_arrows(sources: dict) -> list:
     """(importer, imported, why) for every import of a higher layer, of a module missing from LAYERS,
-    or of tools/tests."""
+    or of tools/tests. An importer missing from LAYERS (a script) sits above every layer."""
     found = []
     for name, (source, is_package) in sorted(sources.items()):
         for target in sorted(imported_modules(name, source, is_package, LAYER_OF)):
             top = target.split(".")[0]
             if top in OUTSIDE:
-                found.append((name, target, "scripts and tests are no part of the packages"))
+                found.append((name, target, "no package module or script imports tools/ or tests/"))
             elif top in PACKAGES and target not in LAYER_OF:
                 found.append((name, target, "no module of the table"))
             elif top in PACKAGES and LAYER_OF[target] > LAYER_OF.get(name, len(LAYERS)):
@@ -103,6 +112,11 @@ def test_imports_run_down_the_layers_only():
     assert arrows == [], "\n".join(f"{importer} -> {imported}: {why}" for importer, imported, why in arrows)
 
 
+def test_scripts_import_the_packages_only():
+    arrows = back_arrows(script_sources())
+    assert arrows == [], "\n".join(f"{importer} -> {imported}: {why}" for importer, imported, why in arrows)
+
+
 def test_a_back_arrow_is_found_at_module_level_in_a_function_and_relative():
     camera = ("from dpgs_ti.pipeline import run_scene\n"
               "def f():\n    import tools.run_scene\n    from .benchmark import runner\n")
@@ -110,9 +124,15 @@ def test_a_back_arrow_is_found_at_module_level_in_a_function_and_relative():
         ("dpgs_ti.camera", "dpgs_ti.benchmark", "core types imports benchmark"),
         ("dpgs_ti.camera", "dpgs_ti.benchmark.runner", "core types imports benchmark"),
         ("dpgs_ti.camera", "dpgs_ti.pipeline", "core types imports run"),
-        ("dpgs_ti.camera", "tools", "scripts and tests are no part of the packages"),
-        ("dpgs_ti.camera", "tools.run_scene", "scripts and tests are no part of the packages")]
+        ("dpgs_ti.camera", "tools", "no package module or script imports tools/ or tests/"),
+        ("dpgs_ti.camera", "tools.run_scene", "no package module or script imports tools/ or tests/")]
     # a name imported from a module is that module; a package's own import of its parts is fine
     assert back_arrows({"fields.frame": ("from scenes.scene import Scene\n", False),
                         "dpgs_ti.mvs": ("from .view_priors import ViewPriors\n", True)}) == [
         ("fields.frame", "scenes", "fields imports scenes"), ("fields.frame", "scenes.scene", "fields imports scenes")]
+    # a script may import any module of the table, but neither tests nor another script
+    script = "from dpgs_ti.pipeline import run_scene\nfrom tests.reference_render import render_ref\nimport tools.run_scene\n"
+    why = "no package module or script imports tools/ or tests/"
+    assert back_arrows({"tools.bench_render": (script, False)}) == [
+        ("tools.bench_render", "tests", why), ("tools.bench_render", "tests.reference_render", why),
+        ("tools.bench_render", "tools", why), ("tools.bench_render", "tools.run_scene", why)]

@@ -9,8 +9,8 @@ import taichi as ti
 
 from dpgs_ti import arch
 from dpgs_ti.config import ConfidenceConfig, GeometryLossConfig
-from dpgs_ti.mvs.analytic import fill_frame
 from dpgs_ti.losses.pgsr_multiview import MultiViewLosses
+from dpgs_ti.testing.analytic import fill_frame
 import tests.mvs_reference as ref_impl
 from tests.mvs_reference import HEIGHT, TILTED_PLANE, WIDTH, TwoViewScene
 

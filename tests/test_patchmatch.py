@@ -9,8 +9,8 @@ import pytest
 from dpgs_ti.config import FusionConfig, PatchMatchConfig
 from dpgs_ti.evaluation.dtu import chamfer, load_ground_truth, thin_points
 from dpgs_ti.mvs.fusion import ConsistencyFilter, dense_reconstruction, export_normal_priors, fuse, write_fused_ply
-from dpgs_ti.mvs.geometry import depth_normals
 from dpgs_ti.mvs.patchmatch import PatchMatchStereo, run_patchmatch, view_depth_range
+from dpgs_ti.testing.depth_maps import depth_normals
 from scenes.init_points import initial_points, ply_points
 from scenes.load import load_scene
 from scenes.motorcycle import load_motorcycle

@@ -10,7 +10,7 @@ from dpgs_ti import arch
 from dpgs_ti.config import PropagationConfig
 from dpgs_ti.losses import add_depth_propagation_loss
 from dpgs_ti.mvs import DepthPropagation, ViewPriors
-from dpgs_ti.mvs.analytic import fill_frame
+from dpgs_ti.testing.analytic import fill_frame
 import tests.mvs_reference as ref_impl
 from tests.mvs_reference import HEIGHT, SPHERE, TILTED_PLANE, WIDTH, TwoViewScene, grey_image
 

@@ -5,7 +5,7 @@ import pytest
 
 from dpgs_ti.camera import Camera
 from dpgs_ti.rotations import frame_with_axis, matrix_to_quat
-from tests.reference_render import render_ref
+from dpgs_ti.testing.reference_render import render_ref
 
 CHANNELS = ("color", "alpha", "normal", "dist", "depth")
 

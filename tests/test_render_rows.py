@@ -11,7 +11,7 @@ from dpgs_ti.camera import Camera
 from dpgs_ti.config import RasterConfig
 from dpgs_ti.render import Renderer
 from dpgs_ti.render.blend_rows import backward_bands, fast_exp_func
-from tests.reference_render import render_ref
+from dpgs_ti.testing.reference_render import render_ref
 from tests.test_render_forward import assert_matches_reference, odd_camera, random_gaussians, render
 
 LANES = 16

@@ -31,7 +31,7 @@ def parse_args():
 
 def build_scene(width, height):
     from dpgs_ti.camera import Camera
-    from dpgs_ti.mvs.analytic import Plane, Sphere, render
+    from dpgs_ti.testing.analytic import Plane, Sphere, render
 
     focal = 1.25 * width  # ~ DTU at 800x600 (fx ~ 1450 px)
     kw = dict(fx=focal, fy=focal, cx=width / 2 - 0.7, cy=height / 2 - 0.4, width=width, height=height)
@@ -45,7 +45,7 @@ def build_scene(width, height):
 def main():
     args = parse_args()
     from dpgs_ti import arch
-    from dpgs_ti.benchmarking import timed
+    from dpgs_ti.testing.timing import timed
 
     settings = arch.init(arch=args.arch, dtype=args.dtype)
     import taichi as ti
@@ -53,7 +53,7 @@ def main():
     from dpgs_ti.config import ConfidenceConfig, EdgeConfig, GeometryLossConfig, PropagationConfig
     from dpgs_ti.losses import add_edge_smoothing_loss
     from dpgs_ti.mvs import AbnormalEdges, ConfidenceMap, DepthPropagation, ViewPriors
-    from dpgs_ti.mvs.analytic import fill_frame
+    from dpgs_ti.testing.analytic import fill_frame
     from fields.frame import FrameBuffers
 
     h, w = args.height, args.width

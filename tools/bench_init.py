@@ -28,8 +28,9 @@ import numpy as np  # noqa: E402
 import pycolmap  # noqa: E402
 import trimesh  # noqa: E402
 
+from dpgs_ti.testing.init_quality import relative_depth_errors, surface_distances  # noqa: E402
 from scenes import load_scene  # noqa: E402
-from scenes.init_points import colmap_points, relative_depth_errors, surface_distances  # noqa: E402
+from scenes.init_points import colmap_points  # noqa: E402
 from scenes.motorcycle import load_motorcycle  # noqa: E402
 
 STAGES = ("extract_s", "match_s", "triangulate_s")

@@ -2,7 +2,7 @@
 (target on the 2-core CPU: <= 20 s at 800x600), and the consistency filter + fusion of two views.
 
 Scene: an analytic textured plane with a sphere in front (exact depth and normals from ray
-casting, dpgs_ti.mvs.analytic), a reference camera and two sources ~8 deg away. Prints a table, or
+casting, dpgs_ti.testing.analytic), a reference camera and two sources ~8 deg away. Prints a table, or
 with --json one JSON object; median of --runs timed runs after one warm-up call, whose extra time
 is reported as compile time. Process CPU time (all threads) is reported beside the wall time: on a
 shared machine it shows the work when other load inflates the wall. The depth and normal quality of
@@ -32,7 +32,7 @@ def parse_args():
 
 def build_scene(width, height):
     from dpgs_ti.camera import Camera
-    from dpgs_ti.mvs.analytic import Plane, Sphere, render
+    from dpgs_ti.testing.analytic import Plane, Sphere, render
 
     focal = 1.25 * width  # ~ DTU at 800x600 (fx ~ 1450 px)
     kw = dict(fx=focal, fy=focal, cx=width / 2 - 0.7, cy=height / 2 - 0.4, width=width, height=height,
@@ -47,7 +47,7 @@ def build_scene(width, height):
 def main():
     args = parse_args()
     from dpgs_ti import arch
-    from dpgs_ti.benchmarking import timed
+    from dpgs_ti.testing.timing import timed
 
     settings = arch.init(arch=args.arch, dtype=args.dtype)
     from dpgs_ti.config import PatchMatchConfig

@@ -4,8 +4,8 @@
 
 (a) 512x512, 20 000 random Gaussians (sigma 1-8 px, opacity 0.05-0.95), colour only;
 (b) 800x600, 100 000 flat Gaussians on a sphere seen by a DTU-like camera, all channels.
-Pairs visited/blended come from the float64 numpy reference (tests/reference_render.py) on the same
-scene, never from the timed kernels. FLOPs per the model of renderer.md §5:
+Pairs visited/blended come from the float64 numpy reference (dpgs_ti/testing/reference_render.py) on
+the same scene, never from the timed kernels. FLOPs per the model of renderer.md §5:
 forward 11 V + (24 + 2 e) B, backward 11 V + (75 + 7 e) B with e extra channels per pair.
 fraction_of_peak divides the achieved rate by a float32 numpy matrix multiply timed in this run.
 --variants times several renderer variants on the same scene, BLEND[/CULL] each (RasterConfig
@@ -205,11 +205,11 @@ def main():
     settings = arch.init(arch=args.arch, dtype="f32")
     import taichi as ti
 
-    from dpgs_ti.bench_scenes import random_screen_scene, surface_scene
     from dpgs_ti.config import RasterConfig
     from dpgs_ti.render import Renderer
+    from dpgs_ti.testing.gaussian_scenes import random_screen_scene, surface_scene
+    from dpgs_ti.testing.reference_render import render_ref
     from fields.gaussians import GaussianStore
-    from tests.reference_render import render_ref
 
     makers = {
         "a": lambda: ("a_512x512_20k_color", *random_screen_scene(20_000, 512, 512, seed=0), False),

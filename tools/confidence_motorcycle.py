@@ -40,8 +40,8 @@ def main():
 def motorcycle_confidence(shift_px):
     """Statistics (dict) and figure panels of the confidence for the GT depth and the shifted one."""
     from dpgs_ti.mvs import ConfidenceMap, DepthPropagation, ViewPriors
-    from dpgs_ti.mvs.analytic import fill_frame
-    from dpgs_ti.mvs.geometry import depth_normals, splat_depth
+    from dpgs_ti.testing.analytic import fill_frame
+    from dpgs_ti.testing.depth_maps import depth_normals, splat_depth
     from fields.frame import FrameBuffers
     from scenes.motorcycle import load_motorcycle
 
