@@ -72,6 +72,16 @@ class FrameBuffers(FieldGroup):
     def fits(self, height: int, width: int) -> bool:
         return height <= self.height and width <= self.width
 
+    def blend_outputs(self) -> tuple:
+        """The fields the blend writes, in the order of the blend kernels' parameters (color, alpha,
+        normal, dist, final_T, n_walked): every call site takes them from here, so that no two can be
+        swapped."""
+        return self.color, self.alpha, self.normal, self.dist, self.final_T, self.n_walked
+
+    def surface(self) -> tuple:
+        """The rendered surface in the order of the two-view kernels' parameters (depth, normal, dist)."""
+        return self.depth, self.normal, self.dist
+
     def to_numpy(self, slot: int) -> dict:
         """The slot's outputs cropped to its camera: color (H, W, 3), alpha (H, W), normal (H, W, 3),
         dist (H, W), depth (H, W), final_T (H, W)."""
@@ -99,6 +109,21 @@ class ProjectedBuffers(FieldGroup):
             "depth": (None, real, False), "absgrad2d": (2, real, False), "radius": (None, ti.i32, False),
             "rect": (4, ti.i32, False),  # tile x0, y0, x1, y1 (inclusive)
             "order": (None, ti.i32, False)}))  # Gaussian ids sorted front to back (binning)
+
+    def footprint_outputs(self) -> tuple:
+        """What the projection's footprint kernel writes, in its parameters' order (mean2d, conic,
+        opacity, depth, radius, rect)."""
+        return self.mean2d, self.conic, self.opacity, self.depth, self.radius, self.rect
+
+    def tile_footprints(self) -> tuple:
+        """What binning reads to list a Gaussian's tiles, in the binning kernels' parameter order
+        (rect, mean2d, conic, opacity)."""
+        return self.rect, self.mean2d, self.conic, self.opacity
+
+    def splats(self) -> tuple:
+        """The blend's per-Gaussian inputs, in the blend kernels' parameter order (mean2d, conic,
+        opacity, color, normal, dist); the backward's gradients go to their ``.grad``."""
+        return self.mean2d, self.conic, self.opacity, self.color, self.normal, self.dist
 
     def clear_gradients(self, slot: int, n: int):
         """Zero the gradients of slot ``slot``'s first ``n`` Gaussians (the rest is never read)."""

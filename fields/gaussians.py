@@ -90,6 +90,11 @@ class GaussianStore:
         for f in self.params.values():
             zero_first(f.grad, self.count)
 
+    def footprint_parameters(self) -> tuple:
+        """What the projection's footprint kernel reads, in its parameters' order (mean, quat,
+        log_scale, opacity)."""
+        return self.mean, self.quat, self.log_scale, self.opacity
+
     def __getattr__(self, name):
         # store.mean, store.quat, ... are the parameter fields
         params = self.__dict__.get("params")

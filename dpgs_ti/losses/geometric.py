@@ -70,8 +70,8 @@ def add_edge_smoothing_loss(frame, edges: AbnormalEdges, priors: ViewPriors, cam
     """loss += weight * L_ds, L_ds = mean over the valid pairs (i, j) of |n_i . (a_j - a_i)| (scene
     units), a = D K^-1 (x, y, 1) the camera-frame points of frame.depth[ref_slot], n_i the prior
     normal of ``view``; pairs from the last ``edges.sample_pairs``; gradient into frame.depth.grad."""
-    _edge_smoothing_abs(frame.depth, ref_slot, priors.normal, view, edges.pair_i, edges.pair_j, edges.pair_valid,
-                        edges.n_valid, edges.n_pairs, mat3(np.linalg.inv(camera.K)), weight, loss)
+    _edge_smoothing_abs(frame.depth, ref_slot, priors.normal, view, *edges.pair_fields(), edges.n_pairs,
+                        mat3(np.linalg.inv(camera.K)), weight, loss)
 
 
 @ti.func

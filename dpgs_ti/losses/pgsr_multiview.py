@@ -132,11 +132,13 @@ def _ncc_loss(error: ti.template(), cost: ti.template(), ncc_valid: ti.template(
 
 @ti.kernel
 def _ncc_backward(normal: ti.template(), dist: ti.template(), grey: ti.template(), rs: ti.i32, rv: ti.i32,
-                  sv: ti.i32, K_r_inv: ti.math.mat3, K_s: ti.math.mat3, R_rs: ti.math.mat3, t_rs: ti.math.vec3,
+                  sv: ti.i32, K_r: ti.math.mat3, K_r_inv: ti.math.mat3, K_s: ti.math.mat3, R_rs: ti.math.mat3,
+                  t_rs: ti.math.vec3, R_sr: ti.math.mat3, t_sr: ti.math.vec3,
                   ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32, radius: ti.i32, eps: float,
                   cost: ti.template(), ncc_valid: ti.template(), sums: ti.template()):
     """dL/dcost (cost.grad) -> dL/dN, dL/dDist of slot rs at the L_ncc-valid pixels (patch sums
-    from ``_prepare``)."""
+    from ``_prepare``). It takes the whole of ``PairArgs.cameras`` (K_r, R_sr, t_sr unused), the one
+    argument order of every two-view kernel."""
     for y, x in ti.ndrange(ref_h, ref_w):
         # cost = 0: the clamp at 0 is active; no dL/dcost: add_ncc was not called
         if ncc_valid[y, x] != 0 and cost[y, x] > 0.0 and cost.grad[y, x] != 0.0:
@@ -200,19 +202,18 @@ class MultiViewLosses:
 
         @ti.ad.grad_replaced
         def prepare_pass(pair: _Pair):
-            c, g, a, f = self.confidence, self.cfg, pair.args, pair.frame
+            c, g, f = self.confidence, self.cfg, pair.frame
             self.count.fill(0)
-            _prepare(f.depth, f.normal, f.dist, pair.priors.grey, pair.ref_slot, pair.src_slot, pair.ref_view,
-                     pair.src_view, a.K_r, a.K_r_inv, a.K_s, a.R_rs, a.t_rs, a.R_sr, a.t_sr, pair.ref.height,
-                     pair.ref.width, pair.src.height, pair.src.width, c.min_source_depth, c.patch_radius, c.ncc_eps,
-                     g.geo_max_error_px, c.error_unit_px, f.alpha, g.pgsr_min_alpha, g.ncc_max_cost, self.error, self.cost, self.ncc_valid, self.sums, self.count)
+            _prepare(*f.surface(), pair.priors.grey, pair.ref_slot, pair.src_slot, pair.ref_view, pair.src_view,
+                     *pair.args.cameras(), c.min_source_depth, c.patch_radius, c.ncc_eps, g.geo_max_error_px,
+                     c.error_unit_px, f.alpha, g.pgsr_min_alpha, g.ncc_max_cost, self.error, self.cost,
+                     self.ncc_valid, self.sums, self.count)
 
         @ti.ad.grad_for(prepare_pass)
         def prepare_pass_grad(pair: _Pair):
-            c, a, f = self.confidence, pair.args, pair.frame
-            _ncc_backward(f.normal, f.dist, pair.priors.grey, pair.ref_slot, pair.ref_view, pair.src_view, a.K_r_inv,
-                          a.K_s, a.R_rs, a.t_rs, pair.ref.height, pair.ref.width, pair.src.height, pair.src.width,
-                          c.patch_radius, c.ncc_eps, self.cost, self.ncc_valid, self.sums)
+            c, f = self.confidence, pair.frame
+            _ncc_backward(f.normal, f.dist, pair.priors.grey, pair.ref_slot, pair.ref_view, pair.src_view,
+                          *pair.args.cameras(), c.patch_radius, c.ncc_eps, self.cost, self.ncc_valid, self.sums)
 
         self._prepare_pass = prepare_pass
 
@@ -240,9 +241,7 @@ class MultiViewLosses:
         """loss += weight * L_geo of the last ``prepare`` (pixels); gradient into frame.depth.grad of
         the reference slot. Adds nothing when no pixel is valid."""
         pair = self._prepared()
-        a = pair.args
-        _geo_loss(pair.frame.depth, pair.ref_slot, pair.src_slot, a.K_r, a.K_r_inv, a.K_s, a.R_rs, a.t_rs, a.R_sr,
-                  a.t_sr, pair.ref.height, pair.ref.width, pair.src.height, pair.src.width,
+        _geo_loss(pair.frame.depth, pair.ref_slot, pair.src_slot, *pair.args.cameras(),
                   self.confidence.min_source_depth, self.confidence.error_unit_px, self.error, self.count, weight,
                   loss)
 

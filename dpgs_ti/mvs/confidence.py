@@ -90,12 +90,11 @@ class ConfidenceMap:
             check_view("confidence", cam, view, priors, frame, slot)
         cfg = self.cfg
         for k, (src, src_view, src_slot) in enumerate(sources):
-            a = PairArgs(ref, src)
             overwrite = int(k == 0 and not keep_previous)
-            _confidence_pass(frame.depth, frame.normal, frame.dist, priors.grey, ref_slot, src_slot, ref_view,
-                             src_view, a.K_r, a.K_r_inv, a.K_s, a.R_rs, a.t_rs, a.R_sr, a.t_sr, ref.height,
-                             ref.width, src.height, src.width, cfg.max_reprojection_px, cfg.error_unit_px, cfg.min_source_depth,
-                             cfg.patch_radius, cfg.ncc_eps, overwrite, self.c_geo, self.c_pho, self.conf)
+            _confidence_pass(*frame.surface(), priors.grey, ref_slot, src_slot, ref_view, src_view,
+                             *PairArgs(ref, src).cameras(), cfg.max_reprojection_px, cfg.error_unit_px,
+                             cfg.min_source_depth, cfg.patch_radius, cfg.ncc_eps, overwrite, self.c_geo, self.c_pho,
+                             self.conf)
         _threshold(self.conf, cfg.tau, ref.height, ref.width, self.mask)
         self.size = (ref.height, ref.width)
         return self

@@ -188,9 +188,14 @@ class AbnormalEdges:
         self.n_valid[None] = 0
         h, w = self.size
         _make_pairs(self.edge_list, self.picks, self.offsets, k, self.cfg.partner_radius, frame.depth, frame.alpha,
-                    self.slot, h, w, self.cfg.min_alpha, self.pair_i, self.pair_j, self.pair_valid, self.n_valid)
+                    self.slot, h, w, self.cfg.min_alpha, *self.pair_fields())
         self.n_pairs = k
         return self
+
+    def pair_fields(self) -> tuple:
+        """The drawn pairs in the order of the kernels that write and read them (pair_i, pair_j,
+        pair_valid, n_valid)."""
+        return self.pair_i, self.pair_j, self.pair_valid, self.n_valid
 
     def to_numpy(self) -> dict:
         """depth_edge, abnormal (H, W) bool of the last ``detect``; pair_i, pair_j (n_pairs, 2) int

@@ -41,6 +41,13 @@ class PairArgs:
         self.K_s = mat3(src.K)
         self.R_rs, self.t_rs = mat3(R_rs), vec3(t_rs)
         self.R_sr, self.t_sr = mat3(R_sr), vec3(t_sr)
+        self.ref_size, self.src_size = (ref.height, ref.width), (src.height, src.width)
+
+    def cameras(self) -> tuple:
+        """The pair in the order of every two-view kernel's parameters: K_r, K_r_inv, K_s, R_rs, t_rs,
+        R_sr, t_sr, ref_h, ref_w, src_h, src_w (one place, so that no call site can swap two)."""
+        return (self.K_r, self.K_r_inv, self.K_s, self.R_rs, self.t_rs, self.R_sr, self.t_sr, *self.ref_size,
+                *self.src_size)
 
 
 # -- Taichi functions -----------------------------------------------------------------------------

@@ -75,26 +75,25 @@ class Renderer:
                 n_isect = self.last_counts[slot]["intersections"]
                 sums = self._isect_sum_buffer(n_isect)
                 backward(slot, width, height, self.tiles.ids, self.tiles.ranges, self._records,
-                         *self._frame_args(), sums)
-                scatter(n_isect, slot, self.tiles.ids, sums, p.mean2d, p.conic, p.opacity, p.color, p.normal,
-                        p.dist, p.absgrad2d)
+                         *self.frames.blend_outputs(), sums)
+                scatter(n_isect, slot, self.tiles.ids, sums, *p.splats(), p.absgrad2d)
             else:
                 _, backward = blend_kernels(self.cfg, geometry)
-                backward(slot, width, height, background, self.tiles.ids, self.tiles.ranges, p.mean2d, p.conic,
-                         p.opacity, p.color, p.normal, p.dist, p.absgrad2d, *self._frame_args())
+                backward(slot, width, height, background, self.tiles.ids, self.tiles.ranges, *p.splats(),
+                         p.absgrad2d, *self.frames.blend_outputs())
 
         self._blend = blend
 
     def _blend_forward(self, slot, geometry, color, width, height, background, n_gaussians):
         if self.blend_variant == "rows":
             pack, forward, _, _ = row_blend_kernels(self.cfg, geometry, color, self.backward_bands)
-            p = self.proj
-            pack(n_gaussians, slot, p.mean2d, p.conic, p.opacity, p.color, p.normal, p.dist, self._records)
+            pack(n_gaussians, slot, *self.proj.splats(), self._records)
             forward(slot, width, height, background, self.tiles.ids, self.tiles.ranges, self._records,
-                    *self._frame_args())
+                    *self.frames.blend_outputs())
         else:
             forward, _ = blend_kernels(self.cfg, geometry, color)
-            forward(slot, width, height, background, *self._blend_args())
+            forward(slot, width, height, background, self.tiles.ids, self.tiles.ranges, *self.proj.splats(),
+                    *self.frames.blend_outputs())
 
     def _allocate_records(self, capacity: int, slots: int):
         """Packed per-Gaussian inputs of the rows blend (blend_rows.pack_records), (slots, capacity),
@@ -115,15 +114,6 @@ class Renderer:
             self._isect_sums = ti.Vector.ndarray(GRAD_SIZE, arch.settings().real,
                                                  shape=(self.backward_bands, size))
         return self._isect_sums
-
-    def _frame_args(self):
-        f = self.frames
-        return f.color, f.alpha, f.normal, f.dist, f.final_T, f.n_walked
-
-    def _blend_args(self):
-        p = self.proj
-        return (self.tiles.ids, self.tiles.ranges, p.mean2d, p.conic, p.opacity, p.color, p.normal, p.dist,
-                *self._frame_args())
 
     # -- buffer growth --------------------------------------------------------------------------
     def _ensure_gaussian_capacity(self, n: int):
@@ -152,13 +142,7 @@ class Renderer:
 
     # -- stages ---------------------------------------------------------------------------------
     def _project(self, store: GaussianStore, camera: Camera, slot: int, sh_degree: int, color: bool = True):
-        p = self.proj
-        project = projection_kernel(self.cfg, store.n_sh, color)
-        project(store.count, slot, store.mean, store.quat, store.log_scale, store.opacity, store.sh,
-                p.mean2d, p.conic, p.opacity, p.color, p.normal, p.dist, p.depth, p.radius, p.rect,
-                ti.math.mat3(camera.R), ti.math.vec3(camera.t), ti.math.vec3(camera.center),
-                ti.math.vec4(camera.fx, camera.fy, camera.cx, camera.cy), camera.width, camera.height,
-                camera.near, camera.far, sh_degree)
+        projection_kernel(self.cfg, store.n_sh, color)(store, self.proj, slot, camera, sh_degree)
 
     def _scratch(self, size: int) -> SortScratch:
         """Device-sort scratch for ``size`` keys (rounded up to a power of two) and the store."""
@@ -176,8 +160,8 @@ class Renderer:
         read_depths(n, slot, p.radius, p.depth, depths)
         order = depth_order(depths)
         write_order(len(order), slot, order, p.order)
-        self._scatter(len(order), slot, width, height, p.order, p.rect, p.mean2d, p.conic, p.opacity,
-                      self.tiles.cursor, self.tiles.ids)
+        self._scatter(len(order), slot, width, height, p.order, *p.tile_footprints(), self.tiles.cursor,
+                      self.tiles.ids)
         return len(order)
 
     def _order_on_device(self, n: int, slot: int, width: int, height: int, total: int) -> int:
@@ -188,8 +172,8 @@ class Renderer:
         bitonic_sort(s.keys, s.values, size)
         ranks_from_sorted(visible, slot, s.values, s.rank, p.order)
         s.counter[0] = 0
-        self._emit_keys(n, slot, width, height, p.radius, p.rect, p.mean2d, p.conic, p.opacity, s.rank, s.keys,
-                        s.values, s.counter)
+        self._emit_keys(n, slot, width, height, p.radius, *p.tile_footprints(), s.rank, s.keys, s.values,
+                        s.counter)
         size = 1 << max(total - 1, 1).bit_length()
         pad_keys(total, size, s.keys)
         bitonic_sort(s.keys, s.values, size)
@@ -202,7 +186,7 @@ class Renderer:
         n_tiles = ((width + t - 1) // t) * ((height + t - 1) // t)
         p = self.proj
         clear_tile_counts(slot, n_tiles, self.tiles.cursor)
-        self._count(n, slot, width, height, p.radius, p.rect, p.mean2d, p.conic, p.opacity, self.tiles.cursor)
+        self._count(n, slot, width, height, p.radius, *p.tile_footprints(), self.tiles.cursor)
         total = scan_tile_counts(slot, n_tiles, self.tiles.cursor, self.tiles.ranges)
         self._ensure_list_capacity(total)
         visible = 0

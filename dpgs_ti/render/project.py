@@ -117,8 +117,8 @@ def ewa_jacobian(z, uv, fx, fy):
 @functools.cache
 def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
     """The projection for one rasterizer config and SH size (compiled once per process), as one
-    function of the kernel arguments below; ``color`` False skips the SH colour (renders that blend
-    geometry only).
+    function of the store, the projected buffers, the slot, the camera and the SH degree; ``color``
+    False skips the SH colour (renders that blend geometry only).
 
     It runs three kernels: the screen footprint (mean2d, conic, opacity, depth, radius, tile
     rectangle) with a hand-written reverse pass (``footprint_backward``), then SH colour and plane
@@ -300,15 +300,16 @@ def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
                 p_normal[slot, i] = ti.Vector([0.0, 0.0, 0.0])
                 p_dist[slot, i] = 0.0
 
-    def project(n, slot, mean, quat, log_scale, opacity_logit, sh, p_mean2d, p_conic, p_opacity, p_color,
-                p_normal, p_dist, p_depth, p_radius, p_rect, R, t, center, intrinsics, width, height, near, far,
-                sh_active):
-        """Arguments: the live count, the frame slot, the store's fields, the projected buffers, the
-        camera (world-to-camera R, t; centre; fx, fy, cx, cy; size; near, far) and the active SH degree."""
-        footprint_pass(n, slot, (mean, quat, log_scale, opacity_logit),
-                       (p_mean2d, p_conic, p_opacity, p_depth, p_radius, p_rect), (R, t, intrinsics, width, height, near, far))
+    def project(store, proj, slot, camera, sh_active):
+        """Projects the live Gaussians of ``store`` (GaussianStore) seen by ``camera`` into slot
+        ``slot`` of ``proj`` (ProjectedBuffers), with SH colours up to degree ``sh_active``."""
+        n = store.count
+        R, t, center = ti.math.mat3(camera.R), ti.math.vec3(camera.t), ti.math.vec3(camera.center)
+        intrinsics = ti.math.vec4(camera.fx, camera.fy, camera.cx, camera.cy)
+        footprint_pass(n, slot, store.footprint_parameters(), proj.footprint_outputs(),
+                       (R, t, intrinsics, camera.width, camera.height, camera.near, camera.far))
         if color:
-            sh_colour(n, slot, mean, sh, p_color, R, t, center, near, far, sh_active)
-        plane(n, slot, mean, quat, log_scale, p_normal, p_dist, R, t, near, far)
+            sh_colour(n, slot, store.mean, store.sh, proj.color, R, t, center, camera.near, camera.far, sh_active)
+        plane(n, slot, store.mean, store.quat, store.log_scale, proj.normal, proj.dist, R, t, camera.near, camera.far)
 
     return project
