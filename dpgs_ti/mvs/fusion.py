@@ -23,7 +23,7 @@ import taichi.math as tm
 from dpgs_ti import arch
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import FusionConfig, NeighbourConfig, PatchMatchConfig
-from dpgs_ti.mvs.geometry import mat3, pixel_ray, project, relative_pose, vec3
+from dpgs_ti.mvs.geometry import PairArgs, mat3, pixel_ray, project
 from dpgs_ti.mvs.neighbours import select_neighbours
 from dpgs_ti.mvs.patchmatch import MAX_SOURCES, PatchMatchStereo, run_patchmatch
 
@@ -60,9 +60,9 @@ class ConsistencyFilter:
 
     @ti.kernel
     def _check_view(self, rv: ti.i32, sv: ti.i32, first: ti.i32, K_r: tm.mat3, K_r_inv: tm.mat3, K_s: tm.mat3,
-                    K_s_inv: tm.mat3, R_rs: tm.mat3, t_rs: tm.vec3, R_sr: tm.mat3, t_sr: tm.vec3,
-                    ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32, max_cost: float, max_px: float,
-                    max_rel: float, min_cos: float):
+                    R_rs: tm.mat3, t_rs: tm.vec3, R_sr: tm.mat3, t_sr: tm.vec3, ref_h: ti.i32, ref_w: ti.i32,
+                    src_h: ti.i32, src_w: ti.i32, K_s_inv: tm.mat3, max_cost: float, max_px: float, max_rel: float,
+                    min_cos: float):
         for y, x in ti.ndrange(ref_h, ref_w):
             X_r = self.stereo.depth[rv, y, x] * pixel_ray(K_r_inv, x, y)
             n_r = self.stereo.normal[rv, y, x]
@@ -101,12 +101,8 @@ class ConsistencyFilter:
             others = [s for s in ran if s != r]
             for k, s in enumerate(others):
                 src = cameras[s]
-                R_rs, t_rs = relative_pose(ref, src)
-                R_sr, t_sr = relative_pose(src, ref)
-                self._check_view(r, s, int(k == 0), mat3(ref.K), mat3(np.linalg.inv(ref.K)), mat3(src.K),
-                                 mat3(np.linalg.inv(src.K)), mat3(R_rs), vec3(t_rs), mat3(R_sr), vec3(t_sr),
-                                 ref.height, ref.width, src.height, src.width, cfg.max_cost,
-                                 cfg.max_reprojection_px, cfg.max_relative_depth, min_cos)
+                self._check_view(r, s, int(k == 0), *PairArgs(ref, src).cameras(), mat3(np.linalg.inv(src.K)),
+                                 cfg.max_cost, cfg.max_reprojection_px, cfg.max_relative_depth, min_cos)
         self.ran = ran
         return self
 
