@@ -30,7 +30,7 @@ def parse_run(argv=None, description=None):
     p.add_argument("--views", type=parse_views, help="DTU view indices (default 22,25,28)")
     p.add_argument("--n-views", type=int, help="COLMAP scenes: that many uniformly sampled views")
     p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
-                   help="settings preset, dpgs_ti/config.py PRESETS (default: %(default)s: 2000 iterations at 400x300)")
+                   help="settings preset, dpgs_ti/config/presets.py PRESETS (default: %(default)s: 2000 iterations at 400x300)")
     p.add_argument("--iters", type=int, help="training iterations, every schedule scaled with it (default: the "
                                              "preset's)")
     p.add_argument("--set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE", dest="settings",
@@ -46,7 +46,7 @@ def parse_run(argv=None, description=None):
                         "used instead of the scene's own normal/ folder, since you asked for it; not with "
                         "--normals. Its maps are cached in SCENE/dpgs_cache/normal_model/")
     p.add_argument("--normal-model-preset", default="generic", choices=list(NORMAL_MODEL_PRESETS),
-                   help="the estimator's input/output conventions (dpgs_ti/config.py NORMAL_MODEL_PRESETS; "
+                   help="the estimator's input/output conventions (dpgs_ti/config/presets.py NORMAL_MODEL_PRESETS; "
                         "default: %(default)s)")
     p.add_argument("--normal-model-set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE",
                    help="a NormalModelConfig setting over the preset, e.g. input_size=[480,640] or axes=+x-y-z "

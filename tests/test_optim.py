@@ -101,7 +101,7 @@ def test_state_dict_round_trip_and_bad_extent():
         Adam(CFG, 0.0)
 
 
-# ---- presets and the iteration scaling of every schedule (config.py) ----------------------------
+# ---- presets and the iteration scaling of every schedule (config/) ------------------------------
 def _walk(cfg, prefix=""):
     from dataclasses import fields, is_dataclass
 

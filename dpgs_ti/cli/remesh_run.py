@@ -19,7 +19,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("runs", nargs="+", help="run_scene output folders")
     p.add_argument("--set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE",
-                   help="a TSDFConfig setting (dpgs_ti/config.py), e.g. keep_components=0 (repeatable)")
+                   help="a TSDFConfig setting (dpgs_ti/config/tsdf.py), e.g. keep_components=0 (repeatable)")
     p.add_argument("--dtu-gt", help="DTU SampleSet folder, if not the scene's own")
     p.add_argument("--arch", default=None, help="auto|cpu|cuda|vulkan (default: DPGS_ARCH or auto)")
     args = p.parse_args(argv)
