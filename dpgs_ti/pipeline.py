@@ -6,8 +6,8 @@
     metrics.json      settings, timings per stage, peak memory, final losses, Gaussian count,
                       init and prior used, evaluation numbers (DTU Chamfer with its culling protocol,
                       or TNT precision / recall / F-score at tau with the alignment used)
-    config.json       the full resolved configuration (config.run_config_document: training and the
-                      scene-loading, PatchMatch, fusion and initialisation sections)
+    config.json       the full resolved configuration (config.run_config_document: training and a
+                      section per other stage; run_scene --config replays it)
     previews/         per input view: render, depth, normal, confidence, propagated and abnormal-edge masks
     loss_curve.png    every loss term and PSNR over the iterations
     checkpoint.npz    the latest checkpoint (``resume=True`` continues from it)
@@ -27,27 +27,24 @@ from pathlib import Path
 import numpy as np
 
 from dpgs_ti import preflight
-from dpgs_ti.config import RunConfig, TrainConfig, as_dict, run_config_document
+from dpgs_ti.config import PriorChoiceConfig, RunConfig, TrainConfig, as_dict, run_config_document
 from dpgs_ti.provenance import finite_or_none, provenance, run_settings, settings_changes, write_json_atomically
 
 DEFAULT_SCENE = "textured_object"
 DEFAULT_VIEWS = (22, 25, 28)  # DTU's small-overlap triple [method §1.1]
-PATCHMATCH_PRIOR = "patchmatch"  # RunOptions.normals value (--normals patchmatch): PatchMatch normals even
-#                                  when the scene has its own normal/ folder
+PATCHMATCH_PRIOR = "patchmatch"  # PriorChoiceConfig.normals value (--normals patchmatch): PatchMatch normals
+#                                  even when the scene has its own normal/ folder
 
 
 @dataclass
 class RunOptions:
-    """What the command line chose besides the RunConfig."""
+    """What the command line chose besides the RunConfig: the scene, its views, the initialisation,
+    the ground truth and the output folder."""
 
     scene: str | None = None  # scene folder; None = the built-in default synthetic scene
     out_dir: str = "out/run"
     views: tuple | None = None  # DTU view indices; default (22, 25, 28) for DTU-layout scenes
     n_views: int | None = None  # COLMAP: that many uniformly sampled views
-    normals: str | None = None  # normal-prior folder; default: see choose_normal_prior
-    normal_model: str | None = None  # ONNX normal estimator (dpgs_ti.normal_model); wins over the scene's normal/
-    normal_model_preset: str = "generic"  # config.NORMAL_MODEL_PRESETS
-    normal_model_overrides: dict | None = None  # NormalModelConfig settings over the preset
     # colmap-dense (PatchMatch fusion) | colmap (sparse SIFT) | random | auto | a PLY (world frame);
     # None = colmap-dense for a user's scene, auto (sparse SIFT) for the built-in default scene
     init: str | None = None
@@ -105,53 +102,54 @@ def training_downscale(native_width: int, training_width: int) -> int:
     return max(1, int(round(native_width / training_width)))
 
 
-def choose_normal_prior(opts: RunOptions, folder: Path) -> str:
-    """Which normal prior a run on the scene ``folder`` uses: "patchmatch" when opts.normals is
-    PATCHMATCH_PRIOR, else "given" (opts.normals), else "model"
-    (opts.normal_model: asked for explicitly, so it wins over the scene's own files), else "scene"
+def choose_normal_prior(choice: PriorChoiceConfig, folder: Path) -> str:
+    """Which normal prior a run on the scene ``folder`` uses: "patchmatch" when choice.normals is
+    PATCHMATCH_PRIOR, else "given" (choice.normals), else "model"
+    (choice.model: asked for explicitly, so it wins over the scene's own files), else "scene"
     (the scene's normal/ folder), else "patchmatch" (PatchMatch stereo on the photos)."""
-    if opts.normals and opts.normal_model:
-        raise ValueError(f"give either a normal-prior folder ({opts.normals}) or a normal model "
-                         f"({opts.normal_model}), not both")
-    if opts.normals == PATCHMATCH_PRIOR:
+    if choice.normals and choice.model:
+        raise ValueError(f"give either a normal-prior folder ({choice.normals}) or a normal model "
+                         f"({choice.model}), not both")
+    if choice.normals == PATCHMATCH_PRIOR:
         return "patchmatch"
-    if opts.normals:
+    if choice.normals:
         return "given"
-    if opts.normal_model:
+    if choice.model:
         return "model"
     return "scene" if (folder / "normal").is_dir() else "patchmatch"
 
 
-def run_normal_model(opts: RunOptions, scene, probe, folder: Path, out_dir: Path):
-    """Priors of ``scene``'s views from opts.normal_model, fed the full-size photos of ``probe``,
+def run_normal_model(config: RunConfig, scene, probe, folder: Path, out_dir: Path):
+    """Priors of ``scene``'s views from config.prior.model (read as config.normal_model says), fed the
+    full-size photos of ``probe``,
     cached in the scene folder's dpgs_cache/normal_model/ (out_dir's when the scene folder is not
     writable), attached to the views. Returns the NormalModelRun."""
     from dpgs_ti import arch
-    from dpgs_ti.config import normal_model_preset
     from dpgs_ti.normal_model import estimate_normals
     from scenes.priors import attach_normal_priors
 
-    config = normal_model_preset(opts.normal_model_preset, opts.normal_model_overrides)
     cache = folder / "dpgs_cache" / "normal_model"
     try:
         cache.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         _log(f"scene folder not writable ({err}); caching the model's normals in {out_dir}")
         cache = out_dir / "normal_model"
-    run = estimate_normals(opts.normal_model, scene.views, cache, config, arch.settings().arch, probe.views)
+    model = config.prior.model
+    run = estimate_normals(model, scene.views, cache, config.normal_model, arch.settings().arch, probe.views)
     done = (f"reusing the cached maps in {run.folder}" if run.cached else
             f"{len(scene.views)} views in {run.meta['seconds']:.1f} s on {run.meta['provider']}, "
             f"cached in {run.folder}")
-    _log(f"normal prior from {opts.normal_model} (preset {opts.normal_model_preset}): {done}")
-    attach_normal_priors(scene, run.folder)
+    _log(f"normal prior from {model} (preset {config.prior.model_preset}): {done}")
+    attach_normal_priors(scene, run.folder, config=config.normal_prior)
     return run
 
 
 def load_training_views(folder: Path, views, n_views, config: RunConfig, normals: str | None):
     """(scene at the training resolution (config.train.resolution) with the ``normals`` prior
-    folder, the same views at full size, the integer downscale between them), both loaded with
-    config.scene_load."""
+    folder, read as config.normal_prior says, the same views at full size, the integer downscale
+    between them), both loaded with config.scene_load."""
     from scenes.load import load_scene
+    from scenes.priors import NormalSource
 
     width = config.train.resolution[0]
     probe = load_scene(folder, views=views, n_views=n_views, downscale=1, normals=None, config=config.scene_load)
@@ -160,8 +158,11 @@ def load_training_views(folder: Path, views, n_views, config: RunConfig, normals
     if downscale > 1 and native % downscale:
         raise ValueError(f"scene images are {native} px wide; the training width {width} needs an "
                          f"integer downscale of it (got {native / width:.3f})")
-    scene = load_scene(folder, views=views, n_views=n_views, downscale=downscale, normals=normals,
-                       config=config.scene_load) if (downscale > 1 or normals) else probe
+    source = None if normals is None else NormalSource(Path(normals), config.normal_prior.frame,
+                                                       config.normal_prior.axes)
+    scene = load_scene(folder, views=views, n_views=n_views, downscale=downscale, normals=source,
+                       config=config.scene_load, prior_config=config.normal_prior) if (downscale > 1 or normals) \
+        else probe
     return scene, probe, downscale
 
 
@@ -201,8 +202,8 @@ def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path):
     views = opts.views
     if views is None and not colmap and opts.n_views is None:
         views = DEFAULT_VIEWS
-    prior = choose_normal_prior(opts, folder)
-    normals = {"given": opts.normals, "scene": "normal"}.get(prior)
+    prior = choose_normal_prior(config.prior, folder)
+    normals = {"given": config.prior.normals, "scene": "normal"}.get(prior)
     scene, probe, downscale = load_training_views(folder, views, opts.n_views, config, normals)
     if len(scene.views) < 2:
         raise ValueError(f"scene {folder}: {len(scene.views)} view(s) selected; DP-GS needs at least 2")
@@ -213,8 +214,8 @@ def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path):
         preflight.check_initial_points(scene, ply_points(opts.init).xyz, opts.init)
     model_run = None
     if prior == "model":
-        model_run = run_normal_model(opts, scene, probe, folder, out_dir)
-        prior = f"model:{Path(opts.normal_model).name}"
+        model_run = run_normal_model(config, scene, probe, folder, out_dir)
+        prior = f"model:{Path(config.prior.model).name}"
     dense = None
     if prior == "patchmatch" or opts.init == "colmap-dense":
         # no prior files: PatchMatch stereo on the photos gives the normal prior (and the dense cloud)
@@ -224,7 +225,7 @@ def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path):
         dense = dense_reconstruction(scene, out_dir / "patchmatch", patchmatch_cfg=config.patchmatch,
                                      fusion_cfg=config.fusion)
         if prior == "patchmatch":
-            attach_normal_priors(scene, dense["normal_folder"])
+            attach_normal_priors(scene, dense["normal_folder"], config=config.normal_prior)
     scene.meta["prior_used"] = prior
     scene.meta["normal_model"] = None if model_run is None else model_run.summary()
     scene.meta["training_downscale"] = downscale
@@ -244,9 +245,9 @@ def find_dtu_ground_truth(opts: RunOptions, scene, folder: Path):
     return None
 
 
-def find_tnt_ground_truth(opts: RunOptions, scene, folder: Path):
+def find_tnt_ground_truth(opts: RunOptions, scene, folder: Path, cfg):
     """The Tanks and Temples ground truth of a COLMAP scene (evaluation.tnt.find_tnt_ground_truth:
-    opts.tnt_gt, else in or beside the scene folder), else None."""
+    opts.tnt_gt, else in or beside the scene folder; its tau from ``cfg``, a TNTConfig), else None."""
     from dpgs_ti.evaluation import tnt
 
     if scene.kind != "colmap":
@@ -254,7 +255,7 @@ def find_tnt_ground_truth(opts: RunOptions, scene, folder: Path):
             raise ValueError(f"--tnt-gt {opts.tnt_gt}: scene {folder} is not a COLMAP scene; Tanks and Temples "
                              f"ground truth is in the COLMAP frame")
         return None
-    return tnt.find_tnt_ground_truth(folder, opts.tnt_gt)
+    return tnt.find_tnt_ground_truth(folder, opts.tnt_gt, cfg=cfg)
 
 
 def median_depth_error(trainer, scene) -> float | None:
@@ -273,11 +274,11 @@ def median_depth_error(trainer, scene) -> float | None:
     return float(np.median(np.concatenate(errors)))
 
 
-def load_heldout_views(folder: Path, scene, downscale: int, scene_load) -> list:
+def load_heldout_views(folder: Path, scene, downscale: int, config: RunConfig) -> list:
     """(View, training-frame camera) of the held-out views of a DTU-layout scene
-    (evaluation.views.choose_heldout_views), photos and masks only, at the training resolution,
-    loaded with ``scene_load`` (SceneLoadConfig) as the training views were; [] for other layouts
-    or when every view is trained on."""
+    (evaluation.views.choose_heldout_views with config.heldout), photos and masks only, at the
+    training resolution, loaded with config.scene_load as the training views were; [] for other
+    layouts or when every view is trained on."""
     from dpgs_ti.evaluation.views import choose_heldout_views
     from scenes.dtu import IMAGE_SUFFIXES, is_dtu_folder
     from scenes.load import load_scene
@@ -285,11 +286,11 @@ def load_heldout_views(folder: Path, scene, downscale: int, scene_load) -> list:
     if not is_dtu_folder(folder):
         return []
     n_images = sum(1 for f in (folder / "image").iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
-    picks = choose_heldout_views(n_images, [v.index for v in scene.views])
+    picks = choose_heldout_views(n_images, [v.index for v in scene.views], config.heldout)
     if not picks:
         return []
     heldout = load_scene(folder, views=picks, downscale=downscale, normals=None, ground_truth=False,
-                         config=scene_load)
+                         config=config.scene_load)
     size = (scene.views[0].camera.width, scene.views[0].camera.height)
     if not np.allclose(heldout.scale_mat, scene.scale_mat) or any(
             (v.camera.width, v.camera.height) != size for v in heldout.views):
@@ -510,7 +511,7 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
     t = time.perf_counter()
     scene, folder = prepare_scene(opts, config, out_dir)
     gt = find_dtu_ground_truth(opts, scene, folder)
-    tnt_gt = find_tnt_ground_truth(opts, scene, folder)
+    tnt_gt = find_tnt_ground_truth(opts, scene, folder, config.tnt_eval)
     timings["load_s"] = time.perf_counter() - t
     settings = arch.settings()
     _log(f"scene {folder}: {len(scene.views)} views {[v.index for v in scene.views]} at "
@@ -563,13 +564,14 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
         from dpgs_ti.evaluation.tnt import evaluate_tnt_mesh
 
         t = time.perf_counter()
-        evaluation = evaluate_mesh(mesh, scene, gt, cfg) if gt is not None else evaluate_tnt_mesh(mesh, tnt_gt)
+        evaluation = evaluate_mesh(mesh, scene, gt, cfg) if gt is not None else \
+            evaluate_tnt_mesh(mesh, tnt_gt, cfg=config.tnt_eval)
         timings["eval_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    heldout_views = load_heldout_views(folder, scene, scene.meta["training_downscale"], config.scene_load)
-    heldout = heldout_metrics(lambda cam: trainer.render_view(0, camera=cam)["color"], heldout_views) \
-        if heldout_views else None
+    heldout_views = load_heldout_views(folder, scene, scene.meta["training_downscale"], config)
+    heldout = heldout_metrics(lambda cam: trainer.render_view(0, camera=cam)["color"], heldout_views,
+                              config.heldout) if heldout_views else None
     psnr_inputs = trainer.input_psnr()
     _log(f"PSNR of the {len(psnr_inputs)} training views {np.mean(psnr_inputs):.2f} dB; "
          + (f"{len(heldout['views'])} held-out views {heldout['views']}: PSNR {heldout['psnr']:.2f} dB, "

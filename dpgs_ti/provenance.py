@@ -17,12 +17,17 @@ import tempfile
 from importlib import metadata
 from pathlib import Path
 
-from dpgs_ti.config import as_dict
+from dpgs_ti.config import RunConfig, as_dict, normal_model_preset
 from dpgs_ti.io.checkpoint import created_file_mode
 
 PACKAGES = ("dpgs-ti", "taichi", "numpy", "opencv-python-headless", "trimesh", "scikit-image", "pycolmap", "scipy")
 # RunOptions fields that do not change what a run computes
 NOT_SETTINGS = ("out_dir", "progress", "resume", "overwrite", "resume_with_changes")
+# The RunConfig sections that older code put in the settings document, at their defaults, before they
+# were settable; the prior choice and the normal model have their older places ("run", "normal_model").
+SETTINGS_SECTIONS = ("scene_load", "normal_prior", "patchmatch", "fusion", "colmap_init", "random_init")
+# Sections older code did not record: in the document only where they differ from their defaults.
+LATER_SECTIONS = ("heldout", "tnt_eval")
 
 
 def _plain(document):
@@ -30,23 +35,28 @@ def _plain(document):
     return json.loads(json.dumps(document, default=str))
 
 
+def prior_choice_settings(config) -> dict:
+    """config.prior (RunConfig) under the names the command-line options had in older code's "run"
+    mapping, the normal_model settings that differ from its preset's as "normal_model_overrides"."""
+    preset = as_dict(normal_model_preset(config.prior.model_preset))
+    return {"normals": config.prior.normals, "normal_model": config.prior.model,
+            "normal_model_preset": config.prior.model_preset,
+            "normal_model_overrides": {k: v for k, v in as_dict(config.normal_model).items() if v != preset[k]}}
+
+
 def run_settings(opts, config) -> dict:
     """Every setting that shapes the outputs of a run of ``opts`` (pipeline.RunOptions, its
-    defaults already applied) with ``config`` (config.RunConfig), as plain JSON data. The stage
-    sections sit beside "train", where older code put their defaults before they were settable: a
-    run with default sections has the document, and so the settings hash, that older code gave the
-    same run, which the benchmark's finished-run check and --resume compare."""
-    from dpgs_ti import config as configs
-
+    defaults already applied) with ``config`` (config.RunConfig), as plain JSON data. Each section
+    stands where older code put it before it was settable (SETTINGS_SECTIONS, LATER_SECTIONS,
+    prior_choice_settings): a run at the defaults has the document, and so the settings hash, that
+    older code gave the same run, which the benchmark's finished-run check and --resume compare."""
     run = {k: v for k, v in dataclasses.asdict(opts).items() if k not in NOT_SETTINGS}
-    run["normal_model_overrides"] = dict(opts.normal_model_overrides or {})  # None and {} say the same
-    model = None
-    if opts.normal_model:
-        model = as_dict(configs.normal_model_preset(opts.normal_model_preset, opts.normal_model_overrides))
+    later = {name: as_dict(getattr(config, name)) for name in LATER_SECTIONS
+             if getattr(config, name) != getattr(RunConfig(), name)}
     return _plain({
-        "train": as_dict(config.train), "run": run, "normal_model": model,
-        "normal_prior": as_dict(configs.NormalPriorConfig()),
-        **{name: as_dict(getattr(config, name)) for name in configs.STAGE_SECTIONS},
+        "train": as_dict(config.train), "run": {**run, **prior_choice_settings(config)},
+        "normal_model": as_dict(config.normal_model) if config.prior.model else None,
+        **{name: as_dict(getattr(config, name)) for name in SETTINGS_SECTIONS}, **later,
     })
 
 

@@ -45,12 +45,12 @@ def parse_run(argv=None, description=None):
                    help="normal prior from this ONNX estimator (needs onnxruntime: pip install \"dpgs-ti[onnx]\"); "
                         "used instead of the scene's own normal/ folder, since you asked for it; not with "
                         "--normals. Its maps are cached in SCENE/dpgs_cache/normal_model/")
-    p.add_argument("--normal-model-preset", default="generic", choices=list(NORMAL_MODEL_PRESETS),
+    p.add_argument("--normal-model-preset", choices=list(NORMAL_MODEL_PRESETS),
                    help="the estimator's input/output conventions (dpgs_ti/config/presets.py NORMAL_MODEL_PRESETS; "
-                        "default: %(default)s)")
+                        "default: generic); the same as --set prior.model_preset=NAME")
     p.add_argument("--normal-model-set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE",
                    help="a NormalModelConfig setting over the preset, e.g. input_size=[480,640] or axes=+x-y-z "
-                        "(repeatable)")
+                        "(repeatable); the same as --set normal_model.KEY=VALUE")
     p.add_argument("--init", default=None,
                    help="colmap-dense (PatchMatch fusion thinned to the training resolution; default for a given "
                         "scene) | colmap (sparse SIFT) | random | auto (colmap, else random, loudly; default for the "
@@ -98,23 +98,25 @@ def parse_run(argv=None, description=None):
         overrides["loss"] = loss
     if args.no_opacity_decay:
         overrides["densify"] = {"opacity_decay": False}
+    prior = {key: value for key, value in (("normals", args.normals), ("model", args.normal_model),
+                                           ("model_preset", args.normal_model_preset)) if value is not None}
+    if prior:
+        overrides["prior"] = prior
+    if args.normal_model_set:
+        overrides["normal_model"] = dict(args.normal_model_set)
     try:
         config = resolve_run(args.preset, dotted_overrides(args.settings, overrides))
     except ValueError as err:  # an unknown --set key, named
         p.error(str(err))
-    if args.normal_model:  # bad settings fail here, before a default scene is generated
-        from dpgs_ti.config import normal_model_preset
+    if config.prior.model:  # bad settings fail here, before a default scene is generated
         from dpgs_ti.normal_model import check_config
 
         try:
-            check_config(normal_model_preset(args.normal_model_preset, dict(args.normal_model_set)))
+            check_config(config.normal_model)
         except ValueError as err:
             p.error(str(err))
-    opts = RunOptions(scene=args.scene, out_dir=args.out, views=args.views, n_views=args.n_views,
-                      normals=args.normals, normal_model=args.normal_model,
-                      normal_model_preset=args.normal_model_preset,
-                      normal_model_overrides=dict(args.normal_model_set), init=args.init, dtu_gt=args.dtu_gt,
-                      tnt_gt=args.tnt_gt,
+    opts = RunOptions(scene=args.scene, out_dir=args.out, views=args.views, n_views=args.n_views, init=args.init,
+                      dtu_gt=args.dtu_gt, tnt_gt=args.tnt_gt,
                       resume=args.resume, overwrite=args.overwrite, resume_with_changes=args.resume_with_changes,
                       progress=not args.no_progress)
     return args, opts, config

@@ -4,21 +4,23 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dpgs_ti.config import SceneLoadConfig
+from dpgs_ti.config import NormalPriorConfig, SceneLoadConfig
 from scenes.colmap import is_colmap_folder, load_colmap
 from scenes.dtu import is_dtu_folder, load_dtu
 from scenes.scene import Scene
 
 
 def load_scene(path, views=None, n_views=None, downscale=1, normals=None, ground_truth=True,
-               config: SceneLoadConfig = SceneLoadConfig()) -> Scene:
+               config: SceneLoadConfig = SceneLoadConfig(),
+               prior_config: NormalPriorConfig = NormalPriorConfig()) -> Scene:
     """Load a scene folder: the DTU/IDR layout (image/ + cameras.npz) or a COLMAP model with images.
 
     views: view indices (DTU: into the sorted images, e.g. [22, 25, 28]; COLMAP: into the
     registered images sorted by name); n_views: COLMAP only, that many uniformly spaced views;
     downscale: integer factor; normals: None, a normal-prior folder or a priors.NormalSource;
     ground_truth: False leaves out a DTU scene's depth/ and normal_gt/ (photos and masks only);
-    config: how the loader builds the cameras (a run's RunConfig.scene_load).
+    config: how the loader builds the cameras (a run's RunConfig.scene_load); prior_config: how the
+    prior files are read (RunConfig.normal_prior).
     """
     path = Path(path)
     if not path.is_dir():
@@ -30,8 +32,9 @@ def load_scene(path, views=None, n_views=None, downscale=1, normals=None, ground
         if n_views is not None:
             raise ValueError(f"{path}: n_views is for COLMAP scenes; a DTU scene takes views=[...]")
         return load_dtu(path, views=views, downscale=downscale, normals=normals, ground_truth=ground_truth,
-                        config=config)
+                        config=config, prior_config=prior_config)
     if colmap:
-        return load_colmap(path, views=views, n_views=n_views, downscale=downscale, normals=normals, config=config)
+        return load_colmap(path, views=views, n_views=n_views, downscale=downscale, normals=normals, config=config,
+                           prior_config=prior_config)
     raise ValueError(f"{path} is neither a DTU layout (image/ and cameras.npz or cameras_sphere.npz) "
                      f"nor a COLMAP model (sparse/0, sparse or the folder itself with cameras.bin|txt)")

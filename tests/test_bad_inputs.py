@@ -157,6 +157,37 @@ def test_settings_of_a_default_run_hash_as_before_the_sections_were_settable(sce
     assert settings_hash(changed) != settings_hash(settings)
 
 
+
+def test_prior_model_and_evaluation_sections_are_settable_and_keep_the_hash_of_older_runs():
+    """The normal-prior choice, the normal model, the held-out views and the TNT evaluation are RunConfig
+    sections (config.json holds them, --set reaches them); the settings document keeps the prior choice
+    where older code had it ("run"), and leaves out the evaluation sections at their defaults."""
+    from dpgs_ti.config import normal_model_preset
+    from dpgs_ti.pipeline import RunOptions, with_defaults
+    from dpgs_ti.provenance import run_settings, settings_hash
+
+    opts = with_defaults(RunOptions(scene="scene", views=(22, 25, 28)))
+    settings = run_settings(opts, resolve_run("small"))
+    assert settings["run"] == {"scene": "scene", "views": [22, 25, 28], "n_views": None, "normals": None,
+                               "normal_model": None, "normal_model_preset": "generic", "normal_model_overrides": {},
+                               "init": "colmap-dense", "dtu_gt": None, "tnt_gt": None}
+    assert settings["normal_model"] is None and not {"prior", "heldout", "tnt_eval"} & set(settings)
+    _, _, config = parse_run(["--normal-model", "m.onnx", "--normal-model-preset", "dsine", "--normal-model-set",
+                              "axes=+x+y+z", "--set", "heldout.count=3", "--set", "normal_prior.axes=opengl"])
+    assert config.prior.model == "m.onnx" and config.normal_model == normal_model_preset("dsine", {"axes": "+x+y+z"})
+    assert config.heldout.count == 3 and config.normal_prior.axes == "opengl"
+    model_run = run_settings(opts, config)
+    assert model_run["run"]["normal_model_overrides"] == {"axes": "+x+y+z"}
+    assert model_run["normal_model"] == json.loads(json.dumps(as_dict(config.normal_model)))
+    assert model_run["heldout"]["count"] == 3 and "tnt_eval" not in model_run
+    document = json.loads(json.dumps(run_config_document(config)))
+    assert document["prior"]["model_preset"] == "dsine" and document["heldout"]["count"] == 3
+    assert run_config_from_document(document) == config
+    for setting in ("prior.normals=patchmatch", "tnt_eval.seed=1", "normal_model.scale=2"):
+        _, _, changed = parse_run(["--set", setting])
+        assert settings_hash(run_settings(opts, changed)) != settings_hash(settings), setting
+
+
 # -- options and the output folder -------------------------------------------------------------------
 
 def test_duplicate_views_are_refused_by_name(scene_dir, tmp_path, capsys, no_work):

@@ -89,12 +89,13 @@ def test_set_option_reaches_the_config_and_names_unknown_keys(capsys):
 
 
 def test_normals_patchmatch_forces_the_patchmatch_prior(tmp_path):
-    from dpgs_ti.pipeline import PATCHMATCH_PRIOR, RunOptions, choose_normal_prior, training_downscale
+    from dpgs_ti.config import PriorChoiceConfig
+    from dpgs_ti.pipeline import PATCHMATCH_PRIOR, choose_normal_prior, training_downscale
 
     (tmp_path / "normal").mkdir()  # the scene has its own prior ...
-    assert choose_normal_prior(RunOptions(scene=str(tmp_path)), tmp_path) == "scene"
+    assert choose_normal_prior(PriorChoiceConfig(), tmp_path) == "scene"
     # ... which prior_patchmatch overrides
-    assert choose_normal_prior(RunOptions(scene=str(tmp_path), normals=PATCHMATCH_PRIOR), tmp_path) == "patchmatch"
+    assert choose_normal_prior(PriorChoiceConfig(normals=PATCHMATCH_PRIOR), tmp_path) == "patchmatch"
     assert METHODS["prior_patchmatch"].flags == ("--normals", PATCHMATCH_PRIOR)
     assert training_downscale(400, 200) == 2 and training_downscale(64, 200) == 1  # small on 400x300 / tiny scenes
 

@@ -18,7 +18,7 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from dpgs_ti.camera import Camera
-from dpgs_ti.config import NormalModelConfig, normal_model_preset
+from dpgs_ti.config import NormalModelConfig, PriorChoiceConfig, normal_model_preset
 from dpgs_ti.normal_model import NetworkFrame, estimate_normals
 from dpgs_ti.pipeline import RunOptions, choose_normal_prior, prepare_scene
 from scenes.priors import attach_normal_priors
@@ -252,9 +252,9 @@ def test_choice_order(tmp_path):
     cases = [(plain, None, None, "patchmatch"), (own, None, None, "scene"), (own, "p", None, "given"),
              (plain, None, "m.onnx", "model"), (own, None, "m.onnx", "model")]
     for folder, normals, model, want in cases:
-        assert choose_normal_prior(RunOptions(normals=normals, normal_model=model), folder) == want
+        assert choose_normal_prior(PriorChoiceConfig(normals=normals, model=model), folder) == want
     with pytest.raises(ValueError, match="not both"):
-        choose_normal_prior(RunOptions(normals="p", normal_model="m.onnx"), own)
+        choose_normal_prior(PriorChoiceConfig(normals="p", model="m.onnx"), own)
 
 
 def test_prepare_scene_uses_the_model_at_the_training_resolution(tmp_path):
@@ -267,8 +267,8 @@ def test_prepare_scene_uses_the_model_at_the_training_resolution(tmp_path):
     write_dtu(scene_dir, plane_cameras(3, 64, 48))
     (scene_dir / "normal").mkdir()
     model = write_model(tmp_path / "tiny.onnx")
-    opts = RunOptions(scene=str(scene_dir), views=(0, 1, 2), normal_model=str(model))
-    config = resolve_run("quick", {"resolution": (32, 24)})
+    opts = RunOptions(scene=str(scene_dir), views=(0, 1, 2))
+    config = resolve_run("quick", {"resolution": (32, 24), "prior": {"model": str(model)}})
     scene, _ = prepare_scene(opts, config, tmp_path / "out")
     assert scene.meta["prior_used"] == "model:tiny.onnx" and scene.meta["training_downscale"] == 2
     summary = scene.meta["normal_model"]

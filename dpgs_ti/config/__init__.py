@@ -18,10 +18,12 @@ from dpgs_ti.config.mvs import FusionConfig, PatchMatchConfig
 from dpgs_ti.config.paper import (PAPER_ABLATION_CD, PAPER_EFFICIENCY, PAPER_INIT_CD, PAPER_PGSR_CD, PAPER_PRIOR_CD,
                                   PAPER_PROPAGATION_CD, PAPER_TNT_F1)
 from dpgs_ti.config.presets import (IMAGENET_MEAN, IMAGENET_STD, NORMAL_MODEL_PRESETS, PRESETS, SHORT_RUN,
-                                    TSDF_PRESETS, normal_model_preset, resolve, short_run, tsdf_preset)
-from dpgs_ti.config.prior import NormalModelConfig, NormalPriorConfig
+                                    TSDF_PRESETS, apply_overrides, normal_model_preset, resolve, short_run,
+                                    tsdf_preset)
+from dpgs_ti.config.prior import NormalModelConfig, NormalPriorConfig, PriorChoiceConfig
 from dpgs_ti.config.raster import GaussianConfig, RasterConfig
-from dpgs_ti.config.run import STAGE_SECTIONS, RunConfig, resolve_run, run_config_document, run_config_from_document
+from dpgs_ti.config.run import (STAGE_SECTIONS, RunConfig, changed_run, resolve_run, run_config_document,
+                               run_config_from_document)
 from dpgs_ti.config.scene import (DEFAULT_NORMAL_LEVEL, NORMAL_DEGRADE_LEVELS, NormalDegradeLevel, SceneLoadConfig,
                                   SyntheticGroundTruthConfig, SyntheticRenderConfig, SyntheticRigConfig,
                                   SyntheticTntConfig)
@@ -38,10 +40,10 @@ __all__ = [
     "PAPER_ABLATION_CD", "PAPER_EFFICIENCY", "PAPER_INIT_CD", "PAPER_PGSR_CD", "PAPER_PRIOR_CD",
     "PAPER_PROPAGATION_CD", "PAPER_TNT_F1",
     "IMAGENET_MEAN", "IMAGENET_STD", "NORMAL_MODEL_PRESETS", "PRESETS", "SHORT_RUN", "TSDF_PRESETS",
-    "normal_model_preset", "resolve", "short_run", "tsdf_preset",
-    "NormalModelConfig", "NormalPriorConfig",
+    "apply_overrides", "normal_model_preset", "resolve", "short_run", "tsdf_preset",
+    "NormalModelConfig", "NormalPriorConfig", "PriorChoiceConfig",
     "GaussianConfig", "RasterConfig",
-    "STAGE_SECTIONS", "RunConfig", "resolve_run", "run_config_document", "run_config_from_document",
+    "STAGE_SECTIONS", "RunConfig", "changed_run", "resolve_run", "run_config_document", "run_config_from_document",
     "DEFAULT_NORMAL_LEVEL", "NORMAL_DEGRADE_LEVELS", "NormalDegradeLevel", "SceneLoadConfig",
     "SyntheticGroundTruthConfig", "SyntheticRenderConfig", "SyntheticRigConfig", "SyntheticTntConfig",
     "as_dict", "dotted_overrides", "iteration_valued", "override", "parse_setting", "scale_iterations",

@@ -51,7 +51,9 @@ PRESETS = {
 }
 
 
-def _apply(cfg, changes: dict):
+def apply_overrides(cfg, changes: dict):
+    """``cfg`` (a TrainConfig) changed by ``changes`` as a preset changes the defaults: "iterations"
+    first rescales every schedule (scale_iterations), then the rest is applied (override)."""
     changes = dict(changes)
     if "iterations" in changes:
         cfg = scale_iterations(cfg, typed_value("iterations", "int", changes.pop("iterations")))
@@ -63,8 +65,8 @@ def resolve(preset: str = "paper", overrides: dict | None = None) -> TrainConfig
     rescales the schedules again, explicit schedule values in the same mapping win)."""
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
-    cfg = _apply(TrainConfig(), PRESETS[preset])
-    return _apply(cfg, overrides or {})
+    cfg = apply_overrides(TrainConfig(), PRESETS[preset])
+    return apply_overrides(cfg, overrides or {})
 
 
 TSDF_PRESETS = {

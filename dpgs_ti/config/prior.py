@@ -50,3 +50,17 @@ class NormalModelConfig:
     output_layout: str = "NCHW"  # "NCHW" | "NHWC"; channels 0..2 are the normal, any further ones ignored
     output_range: str = "-1..1"  # "-1..1" or "0..1" (mapped by 2 v - 1)
     axes: str = "opencv"  # the output's axes in ours, as NormalPriorConfig.axes ("+x-y-z", ...)
+
+
+@dataclass(frozen=True)
+class PriorChoiceConfig:
+    """Which normal prior a run uses; pipeline.choose_normal_prior decides from these: ``normals``
+    (a prior folder, absolute or relative to the scene folder, or "patchmatch": PatchMatch normals
+    from the photos even where the scene has its own normal/ folder), else ``model`` (an ONNX
+    estimator, fed and read as the run's normal_model section says), else the scene's normal/
+    folder, else PatchMatch."""
+
+    normals: str | None = None
+    model: str | None = None
+    # NORMAL_MODEL_PRESETS name the normal_model section starts from (resolve_run applies it)
+    model_preset: str = "generic"

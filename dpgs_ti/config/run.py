@@ -3,27 +3,32 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 
+from dpgs_ti.config.evaluation import HeldoutConfig, TNTConfig
 from dpgs_ti.config.init import ColmapInitConfig, RandomInitConfig
 from dpgs_ti.config.mvs import FusionConfig, PatchMatchConfig
-from dpgs_ti.config.presets import resolve
+from dpgs_ti.config.presets import apply_overrides, normal_model_preset, resolve
+from dpgs_ti.config.prior import NormalModelConfig, NormalPriorConfig, PriorChoiceConfig
 from dpgs_ti.config.scene import SceneLoadConfig
 from dpgs_ti.config.settings import as_dict, override
 from dpgs_ti.config.train import TrainConfig
 
 
-# The RunConfig sections beside ``train``: the stages that come before training. Their names are
-# not TrainConfig settings, so one namespace holds both (``--set patchmatch.iterations=2`` beside
-# ``--set confidence.tau=0.7``), in config.json as on the command line.
-STAGE_SECTIONS = ("scene_load", "patchmatch", "fusion", "colmap_init", "random_init")
+# The RunConfig sections beside ``train``. Their names are not TrainConfig settings, so one namespace
+# holds both (``--set patchmatch.iterations=2`` beside ``--set confidence.tau=0.7``), in config.json as
+# on the command line. The mesh and the DTU evaluation are TrainConfig's tsdf, cull and dtu_eval.
+STAGE_SECTIONS = ("scene_load", "patchmatch", "fusion", "colmap_init", "random_init", "prior", "normal_prior",
+                  "normal_model", "heldout", "tnt_eval")
 
 
 @dataclass(frozen=True)
 class RunConfig:
-    """Every setting of a run_scene run: training, and the stages before it (scene loading, PatchMatch
-    and its fusion, the COLMAP and random initialisations). ``resolve_run`` decides its defaults;
-    the pipeline hands each stage its section."""
+    """Every setting of a run_scene run: training (with the mesh and the DTU evaluation), and the other
+    stages: scene loading, the choice of normal prior, how prior files are read, the normal model,
+    PatchMatch and its fusion, the COLMAP and random initialisations, the held-out views and the
+    Tanks and Temples evaluation. ``resolve_run`` decides its defaults; the pipeline hands each stage
+    its section."""
 
     train: TrainConfig = field(default_factory=TrainConfig)
     scene_load: SceneLoadConfig = field(default_factory=SceneLoadConfig)
@@ -31,6 +36,11 @@ class RunConfig:
     fusion: FusionConfig = field(default_factory=FusionConfig)
     colmap_init: ColmapInitConfig = field(default_factory=ColmapInitConfig)
     random_init: RandomInitConfig = field(default_factory=RandomInitConfig)
+    prior: PriorChoiceConfig = field(default_factory=PriorChoiceConfig)
+    normal_prior: NormalPriorConfig = field(default_factory=NormalPriorConfig)
+    normal_model: NormalModelConfig = field(default_factory=NormalModelConfig)  # the "generic" preset
+    heldout: HeldoutConfig = field(default_factory=HeldoutConfig)
+    tnt_eval: TNTConfig = field(default_factory=TNTConfig)
 
 
 def _split_sections(document: dict) -> tuple[dict, dict]:
@@ -39,16 +49,27 @@ def _split_sections(document: dict) -> tuple[dict, dict]:
     return train, {name: train.pop(name) for name in STAGE_SECTIONS if name in train}
 
 
-def resolve_run(preset: str = "paper", overrides: dict | None = None) -> RunConfig:
-    """The RunConfig of a training preset, then ``overrides``: a nested mapping that names TrainConfig
-    settings at the top ({"confidence": {"tau": 0.7}}, applied as ``resolve`` does) and the other
-    stages by section ({"patchmatch": {"iterations": 2}}). An unknown key raises ValueError naming it."""
+def changed_run(config: RunConfig, overrides: dict | None = None) -> RunConfig:
+    """``config`` changed by ``overrides``: a nested mapping that names TrainConfig settings at the top
+    ({"confidence": {"tau": 0.7}}, applied as a preset is: "iterations" rescales the schedules) and
+    the other stages by section ({"patchmatch": {"iterations": 2}}). A new prior.model_preset
+    restarts the normal_model section from that preset (then its overrides). An unknown key raises
+    ValueError naming it."""
     train, sections = _split_sections(overrides or {})
     known = sorted({f.name for f in fields(TrainConfig)} | set(STAGE_SECTIONS))
     for key in train:
         if key not in known:  # named here, where the known keys include the stage sections
             raise ValueError(f"RunConfig has no setting {key!r} (known: {', '.join(known)})")
-    return override(RunConfig(train=resolve(preset, train)), sections)
+    model = sections.pop("normal_model", {})
+    changed = override(replace(config, train=apply_overrides(config.train, train)), sections)
+    if "model_preset" in sections.get("prior", {}):
+        changed = replace(changed, normal_model=normal_model_preset(changed.prior.model_preset))
+    return override(changed, {"normal_model": model})
+
+
+def resolve_run(preset: str = "paper", overrides: dict | None = None) -> RunConfig:
+    """The RunConfig of a training preset (``resolve``), then ``overrides`` (``changed_run``)."""
+    return changed_run(RunConfig(train=resolve(preset)), overrides)
 
 
 def run_config_document(config: RunConfig) -> dict:

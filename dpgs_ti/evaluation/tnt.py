@@ -333,17 +333,17 @@ def tnt_files(gt_dir, scene: str) -> dict:
             "trans": gt_dir / f"{scene}_trans.txt", "log": gt_dir / f"{scene}_COLMAP_SfM.log"}
 
 
-def find_tnt_ground_truth(scene_folder, gt_dir=None, scene: str | None = None,
-                          tau: float | None = None) -> TntGroundTruth | None:
+def find_tnt_ground_truth(scene_folder, gt_dir=None, scene: str | None = None, tau: float | None = None,
+                          cfg: TNTConfig = TNTConfig()) -> TntGroundTruth | None:
     """The TNT ground truth of a COLMAP scene folder: in gt_dir when given (an error names the missing
     files), else in the scene folder itself or beside it (its parent folder); None when neither has
     it. scene: the file stem, default tnt_scene_name(scene_folder); tau: see scene_tau (checked here,
-    so that a run fails before training)."""
+    so that a run fails before training; cfg: its tau table)."""
     scene = scene or tnt_scene_name(scene_folder)
     candidates = [Path(gt_dir)] if gt_dir is not None else [Path(scene_folder), Path(scene_folder).resolve().parent]
     for folder in candidates:
         if all(p.is_file() for p in tnt_files(folder, scene).values()):
-            value, source = scene_tau(scene, folder, tau)
+            value, source = scene_tau(scene, folder, tau, cfg)
             return TntGroundTruth(folder, scene, value, source)
     if gt_dir is not None:
         missing = [str(p) for p in tnt_files(gt_dir, scene).values() if not p.is_file()]
