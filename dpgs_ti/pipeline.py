@@ -405,12 +405,12 @@ def evaluate_mesh(mesh, scene, source, cfg: TrainConfig, **options) -> dict:
 
 def load_run_config(out_dir) -> RunConfig:
     """The resolved RunConfig that a run folder's config.json (written by run_scene) records."""
-    from dpgs_ti.config import run_config_from_document
+    from dpgs_ti.config import run_config_from_file
 
     path = Path(out_dir) / "config.json"
     if not path.is_file():
         raise FileNotFoundError(f"{out_dir}: no config.json (not a run_scene output folder)")
-    return run_config_from_document(json.loads(path.read_text()))
+    return run_config_from_file(path)
 
 
 # -- stage 5: pictures ----------------------------------------------------------------------------

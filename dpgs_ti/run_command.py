@@ -10,6 +10,8 @@ import argparse
 from dpgs_ti.config import NORMAL_MODEL_PRESETS, PRESETS, STAGE_SECTIONS
 from scenes.cli import parse_views
 
+DEFAULT_PRESET = "quick"
+
 
 def parse_setting(text):
     """"KEY=VALUE" -> (KEY, VALUE) (dpgs_ti.config.parse_setting), as an argparse type."""
@@ -29,8 +31,13 @@ def parse_run(argv=None, description=None):
     p.add_argument("scene", nargs="?", help="DTU-layout or COLMAP scene folder (default: built-in synthetic scene)")
     p.add_argument("--views", type=parse_views, help="DTU view indices (default 22,25,28)")
     p.add_argument("--n-views", type=int, help="COLMAP scenes: that many uniformly sampled views")
-    p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
-                   help="settings preset, dpgs_ti/config/presets.py PRESETS (default: %(default)s: 2000 iterations at 400x300)")
+    p.add_argument("--preset", choices=sorted(PRESETS),
+                   help=f"settings preset, dpgs_ti/config/presets.py PRESETS (default: {DEFAULT_PRESET}: 2000 iterations "
+                        f"at 400x300)")
+    p.add_argument("--config", metavar="RUN/config.json",
+                   help="replay the settings of a run from the config.json it wrote (preset, --set, ablation and prior "
+                        "flags included); the flags and --set given beside it change them; not with --preset. The "
+                        "scene, --views, --n-views and --init are given as for the run"),
     p.add_argument("--iters", type=int, help="training iterations, every schedule scaled with it (default: the "
                                              "preset's)")
     p.add_argument("--set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE", dest="settings",
@@ -75,7 +82,7 @@ def parse_run(argv=None, description=None):
                           help="PGSR's geometric + NCC multi-view losses (the benchmark's baseline; use with --no-dp)")
     args = p.parse_args(argv)
 
-    from dpgs_ti.config import dotted_overrides, resolve_run
+    from dpgs_ti.config import changed_run, dotted_overrides, resolve_run, run_config_from_file
     from dpgs_ti.pipeline import RunOptions
 
     overrides = {}
@@ -104,8 +111,18 @@ def parse_run(argv=None, description=None):
         overrides["prior"] = prior
     if args.normal_model_set:
         overrides["normal_model"] = dict(args.normal_model_set)
+    if args.config and args.preset:
+        p.error("--config replays a run's settings, its preset's included: give --config or --preset, not both")
+    replayed = None
+    if args.config:
+        try:
+            replayed = run_config_from_file(args.config)
+        except ValueError as err:  # the file and the bad setting, named
+            p.error(f"--config {err}")
     try:
-        config = resolve_run(args.preset, dotted_overrides(args.settings, overrides))
+        overrides = dotted_overrides(args.settings, overrides)
+        config = resolve_run(args.preset or DEFAULT_PRESET, overrides) if replayed is None else \
+            changed_run(replayed, overrides)
     except ValueError as err:  # an unknown --set key, named
         p.error(str(err))
     if config.prior.model:  # bad settings fail here, before a default scene is generated

@@ -188,6 +188,37 @@ def test_prior_model_and_evaluation_sections_are_settable_and_keep_the_hash_of_o
         assert settings_hash(run_settings(opts, changed)) != settings_hash(settings), setting
 
 
+
+def test_config_json_replays_a_run_and_set_applies_on_top(tmp_path, capsys):
+    """run_scene --config OUT/config.json: the RunConfig that file records (document -> RunConfig ->
+    document is the identity for every preset), flags and --set changing it; a bad file is named."""
+    from dpgs_ti.config import PRESETS, changed_run
+
+    for preset in PRESETS:
+        document = json.loads(json.dumps(run_config_document(resolve_run(preset)), default=str))
+        assert json.loads(json.dumps(run_config_document(run_config_from_document(document)), default=str)) == document
+    config = resolve_run("small", {"confidence": {"tau": 0.7}, "patchmatch": {"iterations": 2},
+                                   "prior": {"normals": "patchmatch"}, "normal_model": {"axes": "+x-y-z"}})
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(run_config_document(config), indent=2, default=str))  # as run_scene writes it
+    assert parse_run(["--config", str(path)])[2] == config
+    _, _, changed = parse_run(["--config", str(path), "--set", "confidence.tau=0.5", "--no-dp", "--iters", "500"])
+    assert changed == changed_run(config, {"confidence": {"tau": 0.5}, "loss": {"use_dp": False}, "iterations": 500})
+    assert changed.train.densify.until_iter == config.train.densify.until_iter // 2  # schedules rescaled
+    assert changed.patchmatch.iterations == 2 and changed.prior.normals == "patchmatch"
+    bad = tmp_path / "bad.json"
+    for text, named in (('{"confidence": {"tauu": 1}}', "ConfidenceConfig has no setting 'tauu'"),
+                        ('{"patchmatch": {"iterations": "many"}}', "patchmatch.iterations = 'many'"),
+                        ("{not json", "not valid JSON"), ("[1, 2]", "not a run's config.json")):
+        bad.write_text(text)
+        code, err = run_cli(["--config", bad, "--out", tmp_path / "o"], capsys)
+        assert code == 2 and f"--config {bad}: " in err and named in err, (text, err)
+    code, err = run_cli(["--config", tmp_path / "missing.json", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and f"--config {tmp_path / 'missing.json'}: cannot read it" in err, err
+    code, err = run_cli(["--config", path, "--preset", "small", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "give --config or --preset, not both" in err, err
+
+
 # -- options and the output folder -------------------------------------------------------------------
 
 def test_duplicate_views_are_refused_by_name(scene_dir, tmp_path, capsys, no_work):

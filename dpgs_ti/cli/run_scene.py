@@ -3,6 +3,7 @@
     python tools/run_scene.py                       # the built-in synthetic scene, views 22 25 28, quick preset
     python tools/run_scene.py SCENE_DIR --views 22,25,28 --preset paper --out out/scan24
     python tools/run_scene.py COLMAP_DIR --n-views 10 --init colmap
+    python tools/run_scene.py SCENE_DIR --views 22,25,28 --config out/scan24/config.json --out out/again  # replay
 
 Outputs (report.html, mesh.ply, gaussians.ply, metrics.json, previews/, loss_curve.png, config.json,
 checkpoint.npz) go to --out (default out/run). Ctrl-C or SIGTERM saves a checkpoint (exit 130 / 143);

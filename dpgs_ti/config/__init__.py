@@ -23,7 +23,7 @@ from dpgs_ti.config.presets import (IMAGENET_MEAN, IMAGENET_STD, NORMAL_MODEL_PR
 from dpgs_ti.config.prior import NormalModelConfig, NormalPriorConfig, PriorChoiceConfig
 from dpgs_ti.config.raster import GaussianConfig, RasterConfig
 from dpgs_ti.config.run import (STAGE_SECTIONS, RunConfig, changed_run, resolve_run, run_config_document,
-                               run_config_from_document)
+                               run_config_from_document, run_config_from_file)
 from dpgs_ti.config.scene import (DEFAULT_NORMAL_LEVEL, NORMAL_DEGRADE_LEVELS, NormalDegradeLevel, SceneLoadConfig,
                                   SyntheticGroundTruthConfig, SyntheticRenderConfig, SyntheticRigConfig,
                                   SyntheticTntConfig)
@@ -44,6 +44,7 @@ __all__ = [
     "NormalModelConfig", "NormalPriorConfig", "PriorChoiceConfig",
     "GaussianConfig", "RasterConfig",
     "STAGE_SECTIONS", "RunConfig", "changed_run", "resolve_run", "run_config_document", "run_config_from_document",
+    "run_config_from_file",
     "DEFAULT_NORMAL_LEVEL", "NORMAL_DEGRADE_LEVELS", "NormalDegradeLevel", "SceneLoadConfig",
     "SyntheticGroundTruthConfig", "SyntheticRenderConfig", "SyntheticRigConfig", "SyntheticTntConfig",
     "as_dict", "dotted_overrides", "iteration_valued", "override", "parse_setting", "scale_iterations",

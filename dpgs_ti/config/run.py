@@ -3,7 +3,9 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
 
 from dpgs_ti.config.evaluation import HeldoutConfig, TNTConfig
 from dpgs_ti.config.init import ColmapInitConfig, RandomInitConfig
@@ -83,3 +85,21 @@ def run_config_from_document(document: dict) -> RunConfig:
     older code lacks keeps its defaults, which that code ran with."""
     train, sections = _split_sections(document)
     return override(RunConfig(), {"train": train, **sections})
+
+
+def run_config_from_file(path) -> RunConfig:
+    """The RunConfig that the config.json at ``path`` records (run_config_from_document); ValueError
+    naming the file, and the setting where one is unknown or of the wrong type, when it does not read."""
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text())
+    except OSError as err:
+        raise ValueError(f"{path}: cannot read it ({err.strerror})") from None
+    except json.JSONDecodeError as err:
+        raise ValueError(f"{path}: not valid JSON ({err})") from None
+    if not isinstance(document, dict):
+        raise ValueError(f"{path}: not a run's config.json (a mapping of settings)")
+    try:
+        return run_config_from_document(document)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from None
