@@ -25,10 +25,31 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from dpgs_ti import preflight
-from dpgs_ti.config import PriorChoiceConfig, RunConfig, TrainConfig, as_dict, run_config_document
+from dpgs_ti import arch, preflight
+from dpgs_ti.config import (PriorChoiceConfig, RunConfig, TrainConfig, as_dict, run_config_document,
+                            run_config_from_file)
+from dpgs_ti.evaluation import tnt
+from dpgs_ti.evaluation.dtu import evaluate_dtu
+from dpgs_ti.evaluation.views import choose_heldout_views, heldout_metrics
+from dpgs_ti.io.checkpoint import load_checkpoint, read_meta, save_checkpoint
+from dpgs_ti.io.ply import to_world, write_gaussians_ply
+from dpgs_ti.mesh import extract_mesh as marching_cubes
+from dpgs_ti.mesh import fuse_tsdf
+from dpgs_ti.mvs.fusion import colours_8bit, dense_reconstruction
+from dpgs_ti.normal_model import estimate_normals
 from dpgs_ti.provenance import finite_or_none, provenance, run_settings, settings_changes, write_json_atomically
+from dpgs_ti.report import write_report
+from dpgs_ti.resolution import apply_pixel_rule
+from dpgs_ti.train import Trainer
+from scenes.colmap import is_colmap_folder
+from scenes.dtu import IMAGE_SUFFIXES, is_dtu_folder
+from scenes.init_points import InitialPoints, initial_points, ply_points, thin_to_training_pixels
+from scenes.load import load_scene
+from scenes.priors import NormalSource, attach_normal_priors
+from scenes.scene import Scene
+from scenes.synthetic import make_scene
 
 DEFAULT_SCENE = "textured_object"
 DEFAULT_VIEWS = (22, 25, 28)  # DTU's small-overlap triple [method §1.1]
@@ -83,8 +104,6 @@ def with_defaults(opts: RunOptions) -> RunOptions:
 def check_resume(opts: RunOptions, checkpoint: Path, settings: dict) -> list | None:
     """Before any work: the checkpoint exists and was trained with ``settings``; else ValueError
     naming the settings that differ (unless opts.resume_with_changes: then those are returned)."""
-    from dpgs_ti.io.checkpoint import read_meta
-
     if not checkpoint.exists():
         raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint}")
     saved = read_meta(checkpoint)["extra"].get("settings")
@@ -124,10 +143,6 @@ def run_normal_model(config: RunConfig, scene, probe, folder: Path, out_dir: Pat
     full-size photos of ``probe``,
     cached in the scene folder's dpgs_cache/normal_model/ (out_dir's when the scene folder is not
     writable), attached to the views. Returns the NormalModelRun."""
-    from dpgs_ti import arch
-    from dpgs_ti.normal_model import estimate_normals
-    from scenes.priors import attach_normal_priors
-
     cache = folder / "dpgs_cache" / "normal_model"
     try:
         cache.mkdir(parents=True, exist_ok=True)
@@ -148,9 +163,6 @@ def load_training_views(folder: Path, views, n_views, config: RunConfig, normals
     """(scene at the training resolution (config.train.resolution) with the ``normals`` prior
     folder, read as config.normal_prior says, the same views at full size, the integer downscale
     between them), both loaded with config.scene_load."""
-    from scenes.load import load_scene
-    from scenes.priors import NormalSource
-
     width = config.train.resolution[0]
     probe = load_scene(folder, views=views, n_views=n_views, downscale=1, normals=None, config=config.scene_load)
     native = probe.views[0].camera.width
@@ -166,34 +178,72 @@ def load_training_views(folder: Path, views, n_views, config: RunConfig, normals
     return scene, probe, downscale
 
 
-def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path):
+@dataclass(frozen=True)
+class DenseCloud:
+    """The PatchMatch fusion as its artifact fused.ply stores it, so that a run from memory is the run
+    from the file: points (N, 3) float64 world units holding float32 values, colours (N, 3) float32
+    in [0, 1] holding 8-bit values; stats: the file, the point count, each view's neighbours and
+    consistent fraction, and what set the depth ranges (dense_reconstruction)."""
+
+    points: np.ndarray
+    colours: np.ndarray
+    stats: dict
+
+
+def dense_cloud(dense: dict) -> DenseCloud:
+    """The DenseCloud of dense_reconstruction's result."""
+    cloud = dense["cloud"]
+    return DenseCloud(cloud.points.astype(np.float32).astype(np.float64),
+                      (colours_8bit(cloud.colours) / 255.0).astype(np.float32), {"ply": str(dense["ply"]),
+                                                                                  **dense["stats"]})
+
+
+@dataclass(frozen=True)
+class PreparedScene:
+    """What the scene stage hands on: ``scene`` at the training resolution with its normal prior
+    attached, loaded from ``folder``; prior_used: "scene", "given", "patchmatch" or "model:<file>";
+    normal_model: the model run's summary (NormalModelRun.summary), None without a model;
+    training_downscale: the integer factor from the photos to the training views; dense: the
+    PatchMatch cloud, None when neither the prior nor the initialisation needed PatchMatch."""
+
+    scene: Scene
+    folder: Path
+    prior_used: str
+    normal_model: dict | None
+    training_downscale: int
+    dense: DenseCloud | None
+
+
+def default_scene_folder(opts: RunOptions, config: RunConfig, out_dir: Path) -> Path:
+    """The built-in synthetic scene's folder in out_dir/scene/, generated at the training resolution
+    unless it is there already with the depth and normal maps of opts.views."""
+    width, height = config.train.resolution
+    scene_root = out_dir / "scene"
+    folder = scene_root / DEFAULT_SCENE
+    info = folder / "scene.json"
+    # depth and normal maps only of the views trained on (the full set is 49 views' worth);
+    # a scene written earlier for other views is rewritten with theirs too
+    written = json.loads(info.read_text()).get("map_views", "all") if info.exists() else []
+    wanted = set(opts.views or DEFAULT_VIEWS)
+    if written != "all" and not wanted <= set(written):
+        map_views = sorted(wanted | set(written))
+        _log(f"generating the default synthetic scene '{DEFAULT_SCENE}' at {width}x{height} in {folder} "
+             f"(about 20 s; depth and normal maps of the views {map_views} only, tools/make_scene.py writes "
+             f"every view's)")
+        t = time.perf_counter()
+        make_scene(DEFAULT_SCENE, scene_root, width=width, height=height, seed=0, map_views=map_views,
+                   progress=_log)
+        _log(f"scene written in {time.perf_counter() - t:.0f} s")
+    return folder
+
+
+def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path) -> PreparedScene:
     """Load (or, for the default, generate) the scene at the training resolution, with its normal
     prior (choose_normal_prior); PatchMatch and fusion, when the prior or the initialisation needs
     them, run with config.patchmatch and config.fusion. Fails before any training work with a
     message naming the bad input."""
-    from scenes.colmap import is_colmap_folder
-    from scenes.priors import attach_normal_priors
-
     if opts.scene is None:
-        from scenes.synthetic import make_scene
-
-        width, height = config.train.resolution
-        scene_root = out_dir / "scene"
-        folder = scene_root / DEFAULT_SCENE
-        info = folder / "scene.json"
-        # depth and normal maps only of the views trained on (the full set is 49 views' worth);
-        # a scene written earlier for other views is rewritten with theirs too
-        written = json.loads(info.read_text()).get("map_views", "all") if info.exists() else []
-        wanted = set(opts.views or DEFAULT_VIEWS)
-        if written != "all" and not wanted <= set(written):
-            map_views = sorted(wanted | set(written))
-            _log(f"generating the default synthetic scene '{DEFAULT_SCENE}' at {width}x{height} in {folder} "
-                 f"(about 20 s; depth and normal maps of the views {map_views} only, tools/make_scene.py writes "
-                 f"every view's)")
-            t = time.perf_counter()
-            make_scene(DEFAULT_SCENE, scene_root, width=width, height=height, seed=0, map_views=map_views,
-                       progress=_log)
-            _log(f"scene written in {time.perf_counter() - t:.0f} s")
+        folder = default_scene_folder(opts, config, out_dir)
     else:
         folder = Path(opts.scene)
         if not folder.is_dir():
@@ -209,8 +259,6 @@ def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path):
         raise ValueError(f"scene {folder}: {len(scene.views)} view(s) selected; DP-GS needs at least 2")
     preflight.check_scene(scene)
     if opts.init not in (None, "colmap-dense") and str(opts.init).lower().endswith(".ply"):
-        from scenes.init_points import ply_points
-
         preflight.check_initial_points(scene, ply_points(opts.init).xyz, opts.init)
     model_run = None
     if prior == "model":
@@ -219,18 +267,22 @@ def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path):
     dense = None
     if prior == "patchmatch" or opts.init == "colmap-dense":
         # no prior files: PatchMatch stereo on the photos gives the normal prior (and the dense cloud)
-        from dpgs_ti.mvs.fusion import dense_reconstruction
-
         _log(f"PatchMatch stereo on the {len(scene.views)} views (normal prior / dense initialisation)")
         dense = dense_reconstruction(scene, out_dir / "patchmatch", patchmatch_cfg=config.patchmatch,
                                      fusion_cfg=config.fusion)
         if prior == "patchmatch":
             attach_normal_priors(scene, dense["normal_folder"], config=config.normal_prior)
-    scene.meta["prior_used"] = prior
-    scene.meta["normal_model"] = None if model_run is None else model_run.summary()
-    scene.meta["training_downscale"] = downscale
-    scene.meta["patchmatch"] = None if dense is None else {"ply": str(dense["ply"]), **dense["stats"]}
-    return scene, folder
+    return PreparedScene(scene, folder, prior, None if model_run is None else model_run.summary(), downscale,
+                         None if dense is None else dense_cloud(dense))
+
+
+def dense_initial_points(prepared: PreparedScene, voxel_px: float) -> InitialPoints:
+    """The initialisation "colmap-dense": the prepared scene's dense cloud thinned to ``voxel_px``
+    training pixels (thin_to_training_pixels)."""
+    cloud = prepared.dense
+    points = InitialPoints(cloud.points, cloud.colours, "colmap-dense", "colmap-dense",
+                           stats={"points": len(cloud.points), "file": cloud.stats["ply"]})
+    return thin_to_training_pixels(points, prepared.scene, voxel_px)
 
 
 def find_dtu_ground_truth(opts: RunOptions, scene, folder: Path):
@@ -248,8 +300,6 @@ def find_dtu_ground_truth(opts: RunOptions, scene, folder: Path):
 def find_tnt_ground_truth(opts: RunOptions, scene, folder: Path, cfg):
     """The Tanks and Temples ground truth of a COLMAP scene (evaluation.tnt.find_tnt_ground_truth:
     opts.tnt_gt, else in or beside the scene folder; its tau from ``cfg``, a TNTConfig), else None."""
-    from dpgs_ti.evaluation import tnt
-
     if scene.kind != "colmap":
         if opts.tnt_gt:
             raise ValueError(f"--tnt-gt {opts.tnt_gt}: scene {folder} is not a COLMAP scene; Tanks and Temples "
@@ -279,10 +329,6 @@ def load_heldout_views(folder: Path, scene, downscale: int, config: RunConfig) -
     (evaluation.views.choose_heldout_views with config.heldout), photos and masks only, at the
     training resolution, loaded with config.scene_load as the training views were; [] for other
     layouts or when every view is trained on."""
-    from dpgs_ti.evaluation.views import choose_heldout_views
-    from scenes.dtu import IMAGE_SUFFIXES, is_dtu_folder
-    from scenes.load import load_scene
-
     if not is_dtu_folder(folder):
         return []
     n_images = sum(1 for f in (folder / "image").iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
@@ -301,8 +347,6 @@ def load_heldout_views(folder: Path, scene, downscale: int, config: RunConfig) -
 
 # -- stage 2: training with checkpoints -----------------------------------------------------------
 def _save(trainer, path: Path, settings: dict | None):
-    from dpgs_ti.io.checkpoint import save_checkpoint
-
     extra = {**trainer.state_extra(), "settings": settings}
     save_checkpoint(path, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, extra)
 
@@ -314,8 +358,6 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
     """Run the remaining iterations; checkpoint on schedule, at the end, and on Ctrl-C or SIGTERM
     (then raise Interrupted). ``settings`` (provenance.run_settings) go into the checkpoint, so that
     a resume can tell whether it continues the same run."""
-    from tqdm import tqdm
-
     interrupted = []
 
     def on_stop(signum, frame):
@@ -371,10 +413,6 @@ def extract_mesh(render_view, cameras, scene, cfg: TrainConfig):
 
     render_view(v) -> the outputs of view v as numpy (alpha, depth in unit-sphere units, color);
     cameras: the views' unit-frame cameras."""
-    from dpgs_ti.mesh import extract_mesh as marching_cubes
-    from dpgs_ti.mesh import fuse_tsdf
-    from dpgs_ti.resolution import apply_pixel_rule
-
     tsdf = apply_pixel_rule(cfg, cameras).tsdf  # voxel and truncation for these cameras
 
     depths, colors = [], []
@@ -395,8 +433,6 @@ def extract_mesh(render_view, cameras, scene, cfg: TrainConfig):
 def evaluate_mesh(mesh, scene, source, cfg: TrainConfig, **options) -> dict:
     """DTU Chamfer of the world-frame mesh against source = (gt_dir, scan), culled with the default
     protocol when every view has a mask (else none). options go to evaluate_dtu (gt, details)."""
-    from dpgs_ti.evaluation.dtu import evaluate_dtu
-
     masks = [v.mask for v in scene.views] if all(v.mask is not None for v in scene.views) else None
     protocol = cfg.cull.default_protocol if masks is not None else "none"
     return evaluate_dtu(mesh, source[0], source[1], cull=protocol, cameras=scene.cameras, masks=masks,
@@ -405,8 +441,6 @@ def evaluate_mesh(mesh, scene, source, cfg: TrainConfig, **options) -> dict:
 
 def load_run_config(out_dir) -> RunConfig:
     """The resolved RunConfig that a run folder's config.json (written by run_scene) records."""
-    from dpgs_ti.config import run_config_from_file
-
     path = Path(out_dir) / "config.json"
     if not path.is_file():
         raise FileNotFoundError(f"{out_dir}: no config.json (not a run_scene output folder)")
@@ -415,6 +449,8 @@ def load_run_config(out_dir) -> RunConfig:
 
 # -- stage 5: pictures ----------------------------------------------------------------------------
 def write_previews(trainer, scene, folder: Path):
+    # matplotlib only where a picture is drawn: pyplot takes its backend at import, Agg here, which
+    # must not change the backend of a program that imports this module
     import matplotlib
 
     matplotlib.use("Agg")
@@ -490,13 +526,6 @@ def plot_loss_curve(history, path: Path):
 # -- everything -----------------------------------------------------------------------------------
 def run_scene(opts: RunOptions, config: RunConfig) -> dict:
     """The whole run of ``opts`` with ``config``, each stage given its section; returns metrics.json's content."""
-    from dpgs_ti import arch
-    from dpgs_ti.evaluation.views import heldout_metrics
-    from dpgs_ti.io.ply import write_gaussians_ply
-    from dpgs_ti.io.ply import to_world
-    from dpgs_ti.train import Trainer
-    from scenes.init_points import initial_points, thin_to_training_pixels
-
     out_dir = Path(opts.out_dir)
     checkpoint = out_dir / "checkpoint.npz"
     opts = with_defaults(opts)
@@ -509,20 +538,19 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
         (out_dir / "metrics.json").unlink(missing_ok=True)
     timings = {}
     t = time.perf_counter()
-    scene, folder = prepare_scene(opts, config, out_dir)
+    prepared = prepare_scene(opts, config, out_dir)
+    scene, folder = prepared.scene, prepared.folder
     gt = find_dtu_ground_truth(opts, scene, folder)
     tnt_gt = find_tnt_ground_truth(opts, scene, folder, config.tnt_eval)
     timings["load_s"] = time.perf_counter() - t
     settings = arch.settings()
     _log(f"scene {folder}: {len(scene.views)} views {[v.index for v in scene.views]} at "
-         f"{scene.views[0].camera.width}x{scene.views[0].camera.height}; normal prior: {scene.meta['prior_used']}; "
+         f"{scene.views[0].camera.width}x{scene.views[0].camera.height}; normal prior: {prepared.prior_used}; "
          f"arch {settings.arch}")
 
     t = time.perf_counter()
     if opts.init == "colmap-dense":
-        points = thin_to_training_pixels(initial_points(scene, scene.meta["patchmatch"]["ply"]), scene,
-                                         cfg.init.dense_voxel_px)
-        points.method = points.requested = "colmap-dense"
+        points = dense_initial_points(prepared, cfg.init.dense_voxel_px)
     else:
         points = initial_points(scene, opts.init, work_dir=out_dir / "init", colmap_config=config.colmap_init,
                                 random_config=config.random_init)
@@ -537,8 +565,6 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
          "cold cache (~/.cache/taichi), depending on the CPU and its load; seconds once cached")
     trainer = Trainer(scene, points.xyz, np.clip(points.rgb, 0, 1), cfg)
     if opts.resume:
-        from dpgs_ti.io.checkpoint import load_checkpoint
-
         state = load_checkpoint(checkpoint, trainer.store)
         trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
         _log(f"resumed from {checkpoint} at iteration {trainer.iteration}")
@@ -561,15 +587,13 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
 
     evaluation = None
     if gt is not None or tnt_gt is not None:
-        from dpgs_ti.evaluation.tnt import evaluate_tnt_mesh
-
         t = time.perf_counter()
         evaluation = evaluate_mesh(mesh, scene, gt, cfg) if gt is not None else \
-            evaluate_tnt_mesh(mesh, tnt_gt, cfg=config.tnt_eval)
+            tnt.evaluate_tnt_mesh(mesh, tnt_gt, cfg=config.tnt_eval)
         timings["eval_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    heldout_views = load_heldout_views(folder, scene, scene.meta["training_downscale"], config)
+    heldout_views = load_heldout_views(folder, scene, prepared.training_downscale, config)
     heldout = heldout_metrics(lambda cam: trainer.render_view(0, camera=cam)["color"], heldout_views,
                               config.heldout) if heldout_views else None
     psnr_inputs = trainer.input_psnr()
@@ -596,7 +620,7 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
         "psnr_inputs": psnr_inputs, "heldout": heldout,
         "depth_error_median": {"start": depth_error_initial, "final": median_depth_error(trainer, scene)},
         "scale_mat_center": scene.unit_center.tolist(), "scale_mat_radius": scene.unit_scale,
-        "normal_prior": scene.meta["prior_used"], "normal_model": scene.meta["normal_model"],
+        "normal_prior": prepared.prior_used, "normal_model": prepared.normal_model,
         "mesh": {"vertices": len(mesh.vertices), "faces": len(mesh.faces)},
         "evaluation": evaluation, "densify_events": trainer.history.densify_events,
         "config": as_dict(trainer.cfg),  # as trained: with the resolution rule's conversions
@@ -611,11 +635,9 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
 
 def write_run_report(out_dir: Path, metrics: dict) -> Path:
     """report.html, with the error map (error_map.png) drawn first when the run has a DTU evaluation."""
-    from dpgs_ti.report import write_report
-
     evaluation = metrics["evaluation"]
     if evaluation and evaluation.get("kind") != "tnt" and evaluation.get("overall") is not None:
-        from dpgs_ti.error_map import error_map
+        from dpgs_ti.error_map import error_map  # here: error_map imports this module
 
         error_map(out_dir, out_dir / "error_map.png", title=f"{Path(metrics['scene']).name}, views {metrics['views']}",
                   metrics=metrics)

@@ -31,14 +31,13 @@ def scene_dir(tiny_scene_folder):
 @pytest.fixture
 def no_work(monkeypatch):
     """PatchMatch and the Trainer fail the test if they are reached; arch.init accepts the tests' f64."""
-    import dpgs_ti.mvs.fusion
-    import dpgs_ti.train
+    import dpgs_ti.pipeline
 
     def reached(*args, **kwargs):
         raise AssertionError("the run got past its checks (PatchMatch or training started)")
 
-    monkeypatch.setattr(dpgs_ti.mvs.fusion, "dense_reconstruction", reached)
-    monkeypatch.setattr(dpgs_ti.train, "Trainer", reached)
+    monkeypatch.setattr(dpgs_ti.pipeline, "dense_reconstruction", reached)
+    monkeypatch.setattr(dpgs_ti.pipeline, "Trainer", reached)
     monkeypatch.setenv("DPGS_DTYPE", "f64")
 
 
@@ -89,8 +88,7 @@ def test_set_values_are_checked_against_the_setting_type(capsys, tmp_path):
 def test_set_reaches_the_stages_before_training(scene_dir, tmp_path, capsys, no_work, monkeypatch):
     """--set patchmatch.* / fusion.* / scene_load.* / random_init.* arrive where those stages run, beside
     the TrainConfig settings; an unknown key in a section is refused with its name."""
-    import dpgs_ti.mvs.fusion
-    import scenes.init_points
+    import dpgs_ti.pipeline
     from scenes.load import load_scene
 
     reached = {}
@@ -101,8 +99,8 @@ def test_set_reaches_the_stages_before_training(scene_dir, tmp_path, capsys, no_
             raise ValueError(f"{name} reached")
         return stop
 
-    monkeypatch.setattr(dpgs_ti.mvs.fusion, "dense_reconstruction", stage_reached("patchmatch"))
-    monkeypatch.setattr(scenes.init_points, "initial_points", stage_reached("init"))
+    monkeypatch.setattr(dpgs_ti.pipeline, "dense_reconstruction", stage_reached("patchmatch"))
+    monkeypatch.setattr(dpgs_ti.pipeline, "initial_points", stage_reached("init"))
     code, err = run_cli([scene_dir, "--init", "colmap-dense", "--out", tmp_path / "dense",
                          "--set", "patchmatch.iterations=2", "--set", "fusion.max_cost=0.4",
                          "--set", "scene_load.depth_range_margin=3"], capsys)

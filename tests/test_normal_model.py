@@ -269,17 +269,17 @@ def test_prepare_scene_uses_the_model_at_the_training_resolution(tmp_path):
     model = write_model(tmp_path / "tiny.onnx")
     opts = RunOptions(scene=str(scene_dir), views=(0, 1, 2))
     config = resolve_run("quick", {"resolution": (32, 24), "prior": {"model": str(model)}})
-    scene, _ = prepare_scene(opts, config, tmp_path / "out")
-    assert scene.meta["prior_used"] == "model:tiny.onnx" and scene.meta["training_downscale"] == 2
-    summary = scene.meta["normal_model"]
+    prepared = prepare_scene(opts, config, tmp_path / "out")
+    assert prepared.prior_used == "model:tiny.onnx" and prepared.training_downscale == 2 and prepared.dense is None
+    summary = prepared.normal_model
     assert not summary["cached"] and summary["folder"].startswith(str(scene_dir / "dpgs_cache" / "normal_model"))
-    for view in scene.views:
+    for view in prepared.scene.views:
         stored = np.load(f"{summary['folder']}/{view.name}.npy")
         assert view.normal_prior.shape == (24, 32, 3)
         np.testing.assert_allclose(view.normal_prior, stored, atol=1e-6)
         np.testing.assert_array_equal(view.normal_prior_confidence, 1.0)
-    again, _ = prepare_scene(opts, config, tmp_path / "out2")
-    assert again.meta["normal_model"]["cached"] and again.meta["normal_model"]["folder"] == summary["folder"]
+    again = prepare_scene(opts, config, tmp_path / "out2").normal_model
+    assert again["cached"] and again["folder"] == summary["folder"]
 
 
 def test_attach_priors_made_at_the_training_resolution(tmp_path):

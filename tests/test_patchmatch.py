@@ -131,10 +131,17 @@ def test_fused_ply_and_prior_files_round_trip(scene, fused, tmp_path):
 
 
 def test_dense_reconstruction_feeds_the_loaders(scene_dir, scene, tmp_path):
-    """The scene-level entry point: its PLY is an --init PLY and its priors load as --normals."""
+    """The scene-level entry point: its PLY is an --init PLY and its priors load as --normals; the
+    run's in-memory hand-over (pipeline.dense_cloud) holds the cloud exactly as that PLY does."""
+    from dpgs_ti.pipeline import dense_cloud
+
     result = dense_reconstruction(scene, tmp_path, patchmatch_cfg=PatchMatchConfig(iterations=2))
     init = initial_points(scene, str(result["ply"]))
     assert init.method == "ply" and len(init.xyz) == result["stats"]["points"] > 1000
+    held = dense_cloud(result)
+    np.testing.assert_array_equal(held.points, init.xyz)
+    np.testing.assert_array_equal(held.colours, init.rgb)
+    assert held.colours.dtype == init.rgb.dtype and held.stats["ply"] == str(result["ply"])
     with_priors = load_scene(scene_dir, views=SMALL_OVERLAP, normals=result["normal_folder"])
     for v, view in enumerate(with_priors.views):
         keep = result["cloud"].consistent[v]

@@ -143,6 +143,11 @@ def fuse(stereo: PatchMatchStereo, cameras: list[Camera], images: list[np.ndarra
                       np.concatenate(out["view"]), consistent_maps, confidence_maps, normal_maps)
 
 
+def colours_8bit(colours: np.ndarray) -> np.ndarray:
+    """(N, 3) float colours in [0, 1] -> (N, 3) uint8, as fused.ply stores them."""
+    return np.clip(np.round(colours * 255.0), 0, 255).astype(np.uint8)
+
+
 def write_fused_ply(path, cloud: FusedCloud) -> Path:
     """Binary little-endian PLY with float32 x y z nx ny nz and uint8 red green blue (world units)."""
     path = Path(path)
@@ -152,7 +157,7 @@ def write_fused_ply(path, cloud: FusedCloud) -> Path:
     for k, a in enumerate("xyz"):
         rows[a] = cloud.points[:, k]
         rows["n" + a] = cloud.normals[:, k]
-    rgb8 = np.clip(np.round(cloud.colours * 255.0), 0, 255).astype(np.uint8)
+    rgb8 = colours_8bit(cloud.colours)
     for k, a in enumerate(("red", "green", "blue")):
         rows[a] = rgb8[:, k]
     header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(rows)}"]
