@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dpgs_ti.run_folder import RunFolder
+
 MAX_MAP_POINTS = 150_000  # points drawn per error-map panel (a seeded random subset beyond that)
 
 
@@ -22,26 +24,26 @@ def error_map(run_folder: Path, path: Path, title: str | None = None, metrics: d
     import trimesh
 
     from dpgs_ti.evaluation.dtu import load_ground_truth
-    from dpgs_ti.pipeline import evaluate_mesh, load_run_config, load_training_views
+    from dpgs_ti.pipeline import evaluate_mesh, load_training_views
 
-    run_folder = Path(run_folder)
+    run = RunFolder(run_folder)
     if metrics is None:
-        metrics = json.loads((run_folder / "metrics.json").read_text())
+        metrics = json.loads(run.metrics.read_text())
     ev = metrics.get("evaluation")
     if not ev:
-        raise ValueError(f"{run_folder}: the run has no DTU evaluation to map")
-    run_config = load_run_config(run_folder)
+        raise ValueError(f"{run.path}: the run has no DTU evaluation to map")
+    run_config = run.read_config()
     cfg = run_config.train
     folder = Path(metrics["scene"])
     scene, _, _ = load_training_views(folder, metrics["views"], None, run_config, normals=None)
     eval_cfg = cfg.dtu_eval
     gt = load_ground_truth(folder, ev["scan"], eval_cfg)
-    mesh = trimesh.load(run_folder / "mesh.ply", process=False)
+    mesh = trimesh.load(run.mesh, process=False)
     result = evaluate_mesh(mesh, scene, (folder, ev["scan"]), cfg, gt=gt, details=True)
     panels = [("accuracy: mesh samples -> GT", result["_points"][result["_in_obs_index"]], result["_dist_d2s"]),
               ("completeness: GT -> mesh samples", gt.points[result["_above"]], result["_dist_s2d"])]
     if title is None:
-        title = f"{run_folder.parent.parent.name} / {run_folder.parent.name} / {run_folder.name}"
+        title = f"{run.path.parent.parent.name} / {run.path.parent.name} / {run.path.name}"
     import matplotlib
 
     matplotlib.use("Agg")

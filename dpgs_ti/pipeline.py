@@ -1,6 +1,7 @@
 """From photos to a mesh: load a scene, initialise, train, extract the mesh, evaluate, report.
 
-``run_scene`` is what the run_scene command (dpgs_ti.cli.run_scene) calls. Outputs in ``out_dir``:
+``run_scene`` is what the run_scene command (dpgs_ti.cli.run_scene) calls. Outputs in ``out_dir``
+(their layout: dpgs_ti.run_folder.RunFolder):
     mesh.ply          TSDF mesh in the scene's world frame (millimetres for DTU-layout scenes)
     gaussians.ply     the trained Gaussians in the standard 3DGS layout, world frame
     metrics.json      settings, timings per stage, peak memory, final losses, Gaussian count,
@@ -28,8 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 from dpgs_ti import arch, preflight
-from dpgs_ti.config import (PriorChoiceConfig, RunConfig, TrainConfig, as_dict, run_config_document,
-                            run_config_from_file)
+from dpgs_ti.config import PriorChoiceConfig, RunConfig, TrainConfig, as_dict, run_config_document
 from dpgs_ti.evaluation import tnt
 from dpgs_ti.evaluation.dtu import evaluate_dtu
 from dpgs_ti.evaluation.views import choose_heldout_views, heldout_metrics
@@ -42,6 +42,7 @@ from dpgs_ti.normal_model import estimate_normals
 from dpgs_ti.provenance import finite_or_none, provenance, run_settings, settings_changes, write_json_atomically
 from dpgs_ti.report import write_report
 from dpgs_ti.resolution import apply_pixel_rule
+from dpgs_ti.run_folder import RunFolder
 from dpgs_ti.train import Trainer
 from scenes.colmap import is_colmap_folder
 from scenes.dtu import IMAGE_SUFFIXES, is_dtu_folder
@@ -138,25 +139,25 @@ def choose_normal_prior(choice: PriorChoiceConfig, folder: Path) -> str:
     return "scene" if (folder / "normal").is_dir() else "patchmatch"
 
 
-def run_normal_model(config: RunConfig, scene, probe, folder: Path, out_dir: Path):
+def run_normal_model(config: RunConfig, scene, probe, folder: Path, run: RunFolder):
     """Priors of ``scene``'s views from config.prior.model (read as config.normal_model says), fed the
-    full-size photos of ``probe``,
-    cached in the scene folder's dpgs_cache/normal_model/ (out_dir's when the scene folder is not
-    writable), attached to the views. Returns the NormalModelRun."""
+    full-size photos of ``probe``, cached in the scene folder's dpgs_cache/normal_model/ (the run
+    folder's normal_model/ when the scene folder is not writable), attached to the views. Returns the
+    NormalModelRun."""
     cache = folder / "dpgs_cache" / "normal_model"
     try:
         cache.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        _log(f"scene folder not writable ({err}); caching the model's normals in {out_dir}")
-        cache = out_dir / "normal_model"
+        _log(f"scene folder not writable ({err}); caching the model's normals in {run.normal_model}")
+        cache = run.normal_model
     model = config.prior.model
-    run = estimate_normals(model, scene.views, cache, config.normal_model, arch.settings().arch, probe.views)
-    done = (f"reusing the cached maps in {run.folder}" if run.cached else
-            f"{len(scene.views)} views in {run.meta['seconds']:.1f} s on {run.meta['provider']}, "
-            f"cached in {run.folder}")
+    estimated = estimate_normals(model, scene.views, cache, config.normal_model, arch.settings().arch, probe.views)
+    done = (f"reusing the cached maps in {estimated.folder}" if estimated.cached else
+            f"{len(scene.views)} views in {estimated.meta['seconds']:.1f} s on {estimated.meta['provider']}, "
+            f"cached in {estimated.folder}")
     _log(f"normal prior from {model} (preset {config.prior.model_preset}): {done}")
-    attach_normal_priors(scene, run.folder, config=config.normal_prior)
-    return run
+    attach_normal_priors(scene, estimated.folder, config=config.normal_prior)
+    return estimated
 
 
 def load_training_views(folder: Path, views, n_views, config: RunConfig, normals: str | None):
@@ -214,11 +215,11 @@ class PreparedScene:
     dense: DenseCloud | None
 
 
-def default_scene_folder(opts: RunOptions, config: RunConfig, out_dir: Path) -> Path:
-    """The built-in synthetic scene's folder in out_dir/scene/, generated at the training resolution
-    unless it is there already with the depth and normal maps of opts.views."""
+def default_scene_folder(opts: RunOptions, config: RunConfig, run: RunFolder) -> Path:
+    """The built-in synthetic scene's folder in the run folder's scene/, generated at the training
+    resolution unless it is there already with the depth and normal maps of opts.views."""
     width, height = config.train.resolution
-    scene_root = out_dir / "scene"
+    scene_root = run.scene
     folder = scene_root / DEFAULT_SCENE
     info = folder / "scene.json"
     # depth and normal maps only of the views trained on (the full set is 49 views' worth);
@@ -237,13 +238,13 @@ def default_scene_folder(opts: RunOptions, config: RunConfig, out_dir: Path) -> 
     return folder
 
 
-def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path) -> PreparedScene:
+def prepare_scene(opts: RunOptions, config: RunConfig, run: RunFolder) -> PreparedScene:
     """Load (or, for the default, generate) the scene at the training resolution, with its normal
     prior (choose_normal_prior); PatchMatch and fusion, when the prior or the initialisation needs
     them, run with config.patchmatch and config.fusion. Fails before any training work with a
     message naming the bad input."""
     if opts.scene is None:
-        folder = default_scene_folder(opts, config, out_dir)
+        folder = default_scene_folder(opts, config, run)
     else:
         folder = Path(opts.scene)
         if not folder.is_dir():
@@ -262,13 +263,13 @@ def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path) -> Prepare
         preflight.check_initial_points(scene, ply_points(opts.init).xyz, opts.init)
     model_run = None
     if prior == "model":
-        model_run = run_normal_model(config, scene, probe, folder, out_dir)
+        model_run = run_normal_model(config, scene, probe, folder, run)
         prior = f"model:{Path(config.prior.model).name}"
     dense = None
     if prior == "patchmatch" or opts.init == "colmap-dense":
         # no prior files: PatchMatch stereo on the photos gives the normal prior (and the dense cloud)
         _log(f"PatchMatch stereo on the {len(scene.views)} views (normal prior / dense initialisation)")
-        dense = dense_reconstruction(scene, out_dir / "patchmatch", patchmatch_cfg=config.patchmatch,
+        dense = dense_reconstruction(scene, run.patchmatch, patchmatch_cfg=config.patchmatch,
                                      fusion_cfg=config.fusion)
         if prior == "patchmatch":
             attach_normal_priors(scene, dense["normal_folder"], config=config.normal_prior)
@@ -285,27 +286,29 @@ def dense_initial_points(prepared: PreparedScene, voxel_px: float) -> InitialPoi
     return thin_to_training_pixels(points, prepared.scene, voxel_px)
 
 
-def find_dtu_ground_truth(opts: RunOptions, scene, folder: Path):
-    """(gt_dir, scan) when DTU-format ground truth is available for this scene, else None."""
+def find_dtu_ground_truth(dtu_gt: str | None, scene, folder: Path):
+    """(gt_dir, scan) when DTU-format ground truth is available for this scene (in ``dtu_gt``, the
+    SampleSet folder given, else in the scene folder), else None."""
     if scene.scan is None:
         return None
-    gt_dir = Path(opts.dtu_gt) if opts.dtu_gt else folder
+    gt_dir = Path(dtu_gt) if dtu_gt else folder
     if (gt_dir / "Points" / "stl" / f"stl{scene.scan:03d}_total.ply").exists():
         return gt_dir, scene.scan
-    if opts.dtu_gt:
+    if dtu_gt:
         raise FileNotFoundError(f"{gt_dir}: no Points/stl/stl{scene.scan:03d}_total.ply for scan {scene.scan}")
     return None
 
 
-def find_tnt_ground_truth(opts: RunOptions, scene, folder: Path, cfg):
-    """The Tanks and Temples ground truth of a COLMAP scene (evaluation.tnt.find_tnt_ground_truth:
-    opts.tnt_gt, else in or beside the scene folder; its tau from ``cfg``, a TNTConfig), else None."""
+def find_tnt_ground_truth(tnt_gt: str | None, scene, folder: Path, cfg):
+    """The Tanks and Temples ground truth of a COLMAP scene (evaluation.tnt.find_tnt_ground_truth: in
+    the ``tnt_gt`` folder given, else in or beside the scene folder; its tau from ``cfg``, a
+    TNTConfig), else None."""
     if scene.kind != "colmap":
-        if opts.tnt_gt:
-            raise ValueError(f"--tnt-gt {opts.tnt_gt}: scene {folder} is not a COLMAP scene; Tanks and Temples "
+        if tnt_gt:
+            raise ValueError(f"--tnt-gt {tnt_gt}: scene {folder} is not a COLMAP scene; Tanks and Temples "
                              f"ground truth is in the COLMAP frame")
         return None
-    return tnt.find_tnt_ground_truth(folder, opts.tnt_gt, cfg=cfg)
+    return tnt.find_tnt_ground_truth(folder, tnt_gt, cfg=cfg)
 
 
 def median_depth_error(trainer, scene) -> float | None:
@@ -439,14 +442,6 @@ def evaluate_mesh(mesh, scene, source, cfg: TrainConfig, **options) -> dict:
                         cfg=cfg.dtu_eval, cull_cfg=cfg.cull, **options)
 
 
-def load_run_config(out_dir) -> RunConfig:
-    """The resolved RunConfig that a run folder's config.json (written by run_scene) records."""
-    path = Path(out_dir) / "config.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{out_dir}: no config.json (not a run_scene output folder)")
-    return run_config_from_file(path)
-
-
 # -- stage 5: pictures ----------------------------------------------------------------------------
 def write_previews(trainer, scene, folder: Path):
     # matplotlib only where a picture is drawn: pyplot takes its backend at import, Agg here, which
@@ -526,22 +521,22 @@ def plot_loss_curve(history, path: Path):
 # -- everything -----------------------------------------------------------------------------------
 def run_scene(opts: RunOptions, config: RunConfig) -> dict:
     """The whole run of ``opts`` with ``config``, each stage given its section; returns metrics.json's content."""
-    out_dir = Path(opts.out_dir)
-    checkpoint = out_dir / "checkpoint.npz"
+    run = RunFolder(opts.out_dir)
+    checkpoint = run.checkpoint
     opts = with_defaults(opts)
     cfg = config.train
     shaping = run_settings(opts, config)  # every setting that shapes the outputs (arch settings are below)
     preflight.check_options(opts.views, opts.resume, opts.overwrite, opts.resume_with_changes, opts.init)
-    preflight.check_output_folder(out_dir, opts.resume, opts.overwrite)
+    preflight.check_output_folder(run, opts.resume, opts.overwrite)
     resumed_changes = check_resume(opts, checkpoint, shaping) if opts.resume else None
     if opts.resume:  # the run is unfinished again until its new metrics.json is in place
-        (out_dir / "metrics.json").unlink(missing_ok=True)
+        run.metrics.unlink(missing_ok=True)
     timings = {}
     t = time.perf_counter()
-    prepared = prepare_scene(opts, config, out_dir)
+    prepared = prepare_scene(opts, config, run)
     scene, folder = prepared.scene, prepared.folder
-    gt = find_dtu_ground_truth(opts, scene, folder)
-    tnt_gt = find_tnt_ground_truth(opts, scene, folder, config.tnt_eval)
+    gt = find_dtu_ground_truth(opts.dtu_gt, scene, folder)
+    tnt_gt = find_tnt_ground_truth(opts.tnt_gt, scene, folder, config.tnt_eval)
     timings["load_s"] = time.perf_counter() - t
     settings = arch.settings()
     _log(f"scene {folder}: {len(scene.views)} views {[v.index for v in scene.views]} at "
@@ -552,7 +547,7 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
     if opts.init == "colmap-dense":
         points = dense_initial_points(prepared, cfg.init.dense_voxel_px)
     else:
-        points = initial_points(scene, opts.init, work_dir=out_dir / "init", colmap_config=config.colmap_init,
+        points = initial_points(scene, opts.init, work_dir=run.init, colmap_config=config.colmap_init,
                                 random_config=config.random_init)
     timings["init_s"] = time.perf_counter() - t
     preflight.check_initial_points(scene, points.xyz, points.requested)
@@ -568,7 +563,7 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
         state = load_checkpoint(checkpoint, trainer.store)
         trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
         _log(f"resumed from {checkpoint} at iteration {trainer.iteration}")
-    (out_dir / "config.json").write_text(json.dumps(run_config_document(config), indent=2, default=str))
+    run.config.write_text(json.dumps(run_config_document(config), indent=2, default=str))
 
     depth_error_initial = median_depth_error(trainer, scene)
     t = time.perf_counter()
@@ -581,8 +576,8 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
 
     t = time.perf_counter()
     mesh = extract_mesh(trainer.render_view, trainer.cameras, scene, cfg)
-    mesh.export(out_dir / "mesh.ply")
-    write_gaussians_ply(out_dir / "gaussians.ply", to_world(trainer.store.get_params(), scene.scale_mat))
+    mesh.export(run.mesh)
+    write_gaussians_ply(run.gaussians, to_world(trainer.store.get_params(), scene.scale_mat))
     timings["mesh_s"] = time.perf_counter() - t
 
     evaluation = None
@@ -603,8 +598,8 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
     timings["heldout_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    write_previews(trainer, scene, out_dir / "previews")
-    plot_loss_curve(trainer.history, out_dir / "loss_curve.png")
+    write_previews(trainer, scene, run.previews)
+    plot_loss_curve(trainer.history, run.loss_curve)
     timings["report_s"] = time.perf_counter() - t
 
     last = trainer.history.records[-1] if trainer.history.records else None
@@ -628,19 +623,19 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
         "provenance": provenance(shaping),
     }
     metrics = finite_or_none(json.loads(json.dumps(metrics, default=str)))
-    write_run_report(out_dir, metrics)
-    write_json_atomically(out_dir / "metrics.json", metrics)  # last: its presence means the run is complete
+    write_run_report(run, metrics)
+    write_json_atomically(run.metrics, metrics)  # last: its presence means the run is complete
     return metrics
 
 
-def write_run_report(out_dir: Path, metrics: dict) -> Path:
+def write_run_report(run: RunFolder, metrics: dict) -> Path:
     """report.html, with the error map (error_map.png) drawn first when the run has a DTU evaluation."""
     evaluation = metrics["evaluation"]
     if evaluation and evaluation.get("kind") != "tnt" and evaluation.get("overall") is not None:
         from dpgs_ti.error_map import error_map  # here: error_map imports this module
 
-        error_map(out_dir, out_dir / "error_map.png", title=f"{Path(metrics['scene']).name}, views {metrics['views']}",
+        error_map(run.path, run.error_map, title=f"{Path(metrics['scene']).name}, views {metrics['views']}",
                   metrics=metrics)
-    path = write_report(out_dir, metrics)
+    path = write_report(run, metrics)
     _log(f"report: {path}")
     return path

@@ -11,16 +11,10 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-from pathlib import Path
 
 import numpy as np
 
-# What run_scene writes into its output folder. The benchmark runner's run.log and error.json are
-# not among them (the runner writes run.log before it starts run_scene), nor is the generated
-# default scene (an input, the same for every run at one resolution).
-RUN_OUTPUTS = ("config.json", "metrics.json", "mesh.ply", "gaussians.ply", "checkpoint.npz", "loss_curve.png",
-               "previews", "patchmatch", "init", "normal_model")
-
+from dpgs_ti.run_folder import RunFolder
 
 def check_options(views, resume: bool, overwrite: bool, resume_with_changes: bool, init: str | None = None):
     """ValueError for view indices given twice, an unknown initialisation and flags that
@@ -42,11 +36,12 @@ def check_options(views, resume: bool, overwrite: bool, resume_with_changes: boo
         raise ValueError("--resume-with-changes needs --resume")
 
 
-def check_output_folder(out_dir, resume: bool, overwrite: bool) -> list:
-    """Make sure ``out_dir`` can take this run's outputs: it is (or can be made) a writable folder,
-    and it holds no other run's outputs unless ``resume`` (continue that run) or ``overwrite``
-    (those outputs are deleted here). Creates the folder; returns the names of the outputs found."""
-    out = Path(out_dir)
+def check_output_folder(run: RunFolder, resume: bool, overwrite: bool) -> list:
+    """Make sure the run folder can take this run's outputs: it is (or can be made) a writable folder,
+    and it holds no other run's outputs (run_folder.RUN_OUTPUTS) unless ``resume`` (continue that
+    run) or ``overwrite`` (those outputs are deleted here). Creates the folder; returns the names of
+    the outputs found."""
+    out = run.path
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: exists and is not a folder")
     try:
@@ -55,7 +50,7 @@ def check_output_folder(out_dir, resume: bool, overwrite: bool) -> list:
             pass
     except OSError as err:
         raise ValueError(f"--out {out}: not a writable folder ({err.strerror or err})") from None
-    found = [name for name in RUN_OUTPUTS if (out / name).exists()]
+    found = run.outputs()
     if found and not (resume or overwrite):
         raise ValueError(f"--out {out} holds another run's outputs ({', '.join(found)}); give --resume to "
                          f"continue that run, --overwrite to replace it, or another --out")

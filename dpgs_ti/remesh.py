@@ -13,6 +13,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dpgs_ti.config import as_dict, override
+from dpgs_ti.io.checkpoint import load_checkpoint
+from dpgs_ti.pipeline import evaluate_mesh, extract_mesh, find_dtu_ground_truth, load_training_views
+from dpgs_ti.render import Renderer
+from dpgs_ti.resolution import apply_pixel_rule
+from dpgs_ti.run_folder import RunFolder
+from fields.gaussians import GaussianStore
 
 
 @dataclass
@@ -39,19 +45,10 @@ def remesh_run(out_dir, tsdf_changes: dict, dtu_gt=None, cache: dict | None = No
     Under the resolution rule (pixel_rule "focal") the TSDF lengths given are read at the reference
     pixel footprint and scaled to the run's, as training read them (dpgs_ti.resolution).
     Returns the updated metrics. mesh.ply and metrics.json are replaced atomically."""
-    from dpgs_ti.io.checkpoint import load_checkpoint
-    from dpgs_ti.pipeline import (RunOptions, evaluate_mesh, extract_mesh, find_dtu_ground_truth, load_run_config,
-                                  load_training_views)
-    from dpgs_ti.render import Renderer
-    from dpgs_ti.resolution import apply_pixel_rule
-    from fields.gaussians import GaussianStore
-
-    out_dir = Path(out_dir)
-    for name in ("metrics.json", "checkpoint.npz"):
-        if not (out_dir / name).is_file():
-            raise FileNotFoundError(f"{out_dir}: no {name} (the run has not finished)")
-    metrics = json.loads((out_dir / "metrics.json").read_text())
-    run_config = load_run_config(out_dir)
+    run = RunFolder(out_dir)
+    run.require(run.metrics, run.checkpoint)
+    metrics = json.loads(run.metrics.read_text())
+    run_config = run.read_config()
     trained = run_config.train
     cfg = override(trained, {"tsdf": tsdf_changes})
     folder = Path(metrics["scene"])
@@ -65,14 +62,14 @@ def remesh_run(out_dir, tsdf_changes: dict, dtu_gt=None, cache: dict | None = No
         store = GaussianStore(trained.gaussians.initial_capacity, sh_degree=trained.gaussians.sh_degree)
         cache[key] = _Rendering(store, Renderer(height, width, slots=1, cfg=trained.raster, capacity=store.capacity))
     rendering = cache[key]
-    load_checkpoint(out_dir / "checkpoint.npz", rendering.store)
+    load_checkpoint(run.checkpoint, rendering.store)
 
     def render_view(v):
         rendering.renderer.render(rendering.store, cameras[v], 0, sh_degree=rendering.store.sh_degree)
         return rendering.renderer.frames.to_numpy(0)
 
     mesh = extract_mesh(render_view, cameras, scene, cfg)
-    gt = find_dtu_ground_truth(RunOptions(scene=str(folder), dtu_gt=dtu_gt), scene, folder)
+    gt = find_dtu_ground_truth(dtu_gt, scene, folder)
     evaluation = evaluate_mesh(mesh, scene, gt, cfg) if gt is not None else None
 
     # "previous" is always the mesh as trained: a second remesh keeps it, and "changes" are
@@ -83,6 +80,6 @@ def remesh_run(out_dir, tsdf_changes: dict, dtu_gt=None, cache: dict | None = No
     metrics["mesh"] = {"vertices": len(mesh.vertices), "faces": len(mesh.faces)}
     metrics["evaluation"] = evaluation
     metrics["config"]["tsdf"] = as_dict(apply_pixel_rule(cfg, cameras).tsdf)  # the lengths fused with
-    _write_atomically(out_dir / "mesh.ply", lambda p: mesh.export(p, file_type="ply"))
-    _write_atomically(out_dir / "metrics.json", lambda p: p.write_text(json.dumps(metrics, indent=2, default=str)))
+    _write_atomically(run.mesh, lambda p: mesh.export(p, file_type="ply"))
+    _write_atomically(run.metrics, lambda p: p.write_text(json.dumps(metrics, indent=2, default=str)))
     return metrics

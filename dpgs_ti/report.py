@@ -1,7 +1,7 @@
 """One self-contained report.html per run folder: the metrics table, the loss curve, the error map
 (where the scene has DTU ground truth) and the per-view previews.
 
-    write_report(out_dir, metrics) -> Path of out_dir/report.html
+    write_report(run, metrics) -> Path of the run folder's report.html
 
 The figures are the PNGs run_scene wrote (loss_curve.png, previews/*.png, error_map.png), embedded
 as data: URIs, so that the file opens anywhere, offline, and can be mailed on its own.
@@ -12,6 +12,8 @@ from __future__ import annotations
 import base64
 import html
 from pathlib import Path
+
+from dpgs_ti.run_folder import RunFolder
 
 
 def _image(path: Path, alt: str) -> str:
@@ -85,21 +87,20 @@ def metrics_rows(metrics: dict) -> list[tuple[str, str]]:
     return [(label, "—" if value is None else str(value)) for label, value in rows]
 
 
-def write_report(out_dir, metrics: dict) -> Path:
-    """Write out_dir/report.html from ``metrics`` (metrics.json's content) and the figures in out_dir."""
-    out_dir = Path(out_dir)
+def write_report(run: RunFolder, metrics: dict) -> Path:
+    """Write the run folder's report.html from ``metrics`` (metrics.json's content) and its figures."""
     table = "\n".join(f"<tr><th>{html.escape(label)}</th><td>{html.escape(value)}</td></tr>"
                       for label, value in metrics_rows(metrics))
     parts = [f"<h1>dpgs-ti run: {html.escape(Path(str(metrics.get('scene'))).name)}</h1>",
              f"<table>{table}</table>"]
-    if (out_dir / "loss_curve.png").is_file():
-        parts += ["<h2>Loss terms and PSNR</h2>", _image(out_dir / "loss_curve.png", "loss curve")]
-    if (out_dir / "error_map.png").is_file():
+    if run.loss_curve.is_file():
+        parts += ["<h2>Loss terms and PSNR</h2>", _image(run.loss_curve, "loss curve")]
+    if run.error_map.is_file():
         parts += ["<h2>Error map (DTU evaluation, seen from above)</h2>",
                   "<p>Left: evaluated mesh samples coloured by their distance to the ground truth (accuracy). "
                   "Right: ground-truth points coloured by their distance to the mesh (completeness).</p>",
-                  _image(out_dir / "error_map.png", "error map")]
-    previews = sorted((out_dir / "previews").glob("*.png"))
+                  _image(run.error_map, "error map")]
+    previews = sorted(run.previews.glob("*.png"))
     if previews:
         parts += ["<h2>Views trained on</h2>",
                   "<p>Photo, render, depth (white where the rendered alpha is at most 0.5: no surface), normal, "
@@ -111,6 +112,5 @@ def write_report(out_dir, metrics: dict) -> Path:
              "margin:1em 0}")
     page = (f'<!DOCTYPE html>\n<html><head><meta charset="utf-8"><title>dpgs-ti report</title>'
             f"<style>{style}</style></head><body>\n" + "\n".join(parts) + "\n</body></html>\n")
-    path = out_dir / "report.html"
-    path.write_text(page, encoding="utf-8")
-    return path
+    run.report.write_text(page, encoding="utf-8")
+    return run.report

@@ -246,6 +246,7 @@ def test_output_folder_that_is_a_file_or_unwritable(scene_dir, tmp_path, capsys,
 
 def test_folder_of_another_run_is_refused_unless_resume_or_overwrite(scene_dir, tmp_path, capsys, no_work):
     from dpgs_ti.preflight import check_output_folder
+    from dpgs_ti.run_folder import RunFolder
 
     out = tmp_path / "finished"
     out.mkdir()
@@ -255,7 +256,7 @@ def test_folder_of_another_run_is_refused_unless_resume_or_overwrite(scene_dir, 
     code, err = run_cli([scene_dir, "--out", out], capsys)
     assert code == 2 and "holds another run's outputs (config.json, metrics.json, mesh.ply)" in err, err
     assert "--overwrite" in err and (out / "mesh.ply").read_text() == "old"  # nothing touched
-    assert sorted(check_output_folder(out, resume=False, overwrite=True)) == ["config.json", "mesh.ply", "metrics.json"]
+    assert sorted(check_output_folder(RunFolder(out), resume=False, overwrite=True)) == ["config.json", "mesh.ply", "metrics.json"]
     assert sorted(p.name for p in out.iterdir()) == ["run.log"]  # the old outputs are gone, the log stays
     code, err = run_cli([scene_dir, "--out", out, "--resume", "--overwrite"], capsys)
     assert code == 2 and "give one of them" in err

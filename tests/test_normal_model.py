@@ -21,6 +21,7 @@ from dpgs_ti.camera import Camera
 from dpgs_ti.config import NormalModelConfig, PriorChoiceConfig, normal_model_preset
 from dpgs_ti.normal_model import NetworkFrame, estimate_normals
 from dpgs_ti.pipeline import RunOptions, choose_normal_prior, prepare_scene
+from dpgs_ti.run_folder import RunFolder
 from scenes.priors import attach_normal_priors
 from scenes.scene import View
 
@@ -269,7 +270,7 @@ def test_prepare_scene_uses_the_model_at_the_training_resolution(tmp_path):
     model = write_model(tmp_path / "tiny.onnx")
     opts = RunOptions(scene=str(scene_dir), views=(0, 1, 2))
     config = resolve_run("quick", {"resolution": (32, 24), "prior": {"model": str(model)}})
-    prepared = prepare_scene(opts, config, tmp_path / "out")
+    prepared = prepare_scene(opts, config, RunFolder(tmp_path / "out"))
     assert prepared.prior_used == "model:tiny.onnx" and prepared.training_downscale == 2 and prepared.dense is None
     summary = prepared.normal_model
     assert not summary["cached"] and summary["folder"].startswith(str(scene_dir / "dpgs_cache" / "normal_model"))
@@ -278,7 +279,7 @@ def test_prepare_scene_uses_the_model_at_the_training_resolution(tmp_path):
         assert view.normal_prior.shape == (24, 32, 3)
         np.testing.assert_allclose(view.normal_prior, stored, atol=1e-6)
         np.testing.assert_array_equal(view.normal_prior_confidence, 1.0)
-    again = prepare_scene(opts, config, tmp_path / "out2").normal_model
+    again = prepare_scene(opts, config, RunFolder(tmp_path / "out2")).normal_model
     assert again["cached"] and again["folder"] == summary["folder"]
 
 

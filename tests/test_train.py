@@ -73,7 +73,7 @@ def test_training_learns_colour_and_depth(finished_run):
 def test_run_scene_writes_outputs_that_load(finished_run):
     from dpgs_ti.io.checkpoint import read_meta
     from dpgs_ti.io.ply import read_gaussians_ply
-    from dpgs_ti.pipeline import load_run_config
+    from dpgs_ti.run_folder import RunFolder
 
     out, metrics = finished_run
     for name in ("mesh.ply", "gaussians.ply", "metrics.json", "config.json", "loss_curve.png", "checkpoint.npz"):
@@ -92,7 +92,7 @@ def test_run_scene_writes_outputs_that_load(finished_run):
     assert len(mesh.faces) > 0
     assert np.linalg.norm(mesh.vertices.mean(axis=0) - np.array(loaded["scale_mat_center"])) < loaded["scale_mat_radius"]
     assert read_meta(out / "checkpoint.npz")["iteration"] == ITERATIONS
-    assert load_run_config(out) == RunConfig(train=tiny_config())  # config.json: every section, as run
+    assert RunFolder(out).read_config() == RunConfig(train=tiny_config())  # config.json: every section, as run
 
 
 def test_held_out_views_and_the_report(finished_run):

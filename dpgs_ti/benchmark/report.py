@@ -24,6 +24,7 @@ import numpy as np
 
 from dpgs_ti.benchmark.suites import FULL, METHODS, SUITES, Plan, axes_of
 from dpgs_ti.config import PAPER_EFFICIENCY
+from dpgs_ti.run_folder import RunFolder
 
 CHECK = "✓"
 
@@ -318,7 +319,7 @@ def write_error_maps(results: Results, method: str = FULL, log=print) -> dict:
         seed = next(s for s in results.plan.seeds if results.value(scene, method, s, "overall") is not None)
         run = results.plan.run_for(scene, method, seed)
         path = out / "plots" / f"error_map_{which.replace(' ', '_')}_{scene}.png"
-        if not path.exists() or path.stat().st_mtime < (run.folder / "metrics.json").stat().st_mtime:
+        if not path.exists() or path.stat().st_mtime < RunFolder(run.folder).metrics.stat().st_mtime:
             try:
                 error_map(run.folder, path)
             except (OSError, ValueError, KeyError) as err:

@@ -27,8 +27,9 @@ import uuid
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from pathlib import Path
 
+from dpgs_ti.run_folder import RunFolder
+
 IMPORT_ROOT = Path(__file__).resolve().parents[2]  # the folder holding dpgs_ti and scenes (a checkout, site-packages)
-METRICS, ERROR, LOG = "metrics.json", "error.json", "run.log"
 LOG_TAIL_LINES = 20  # lines of the log kept in error.json
 INTERRUPTED = (130, 143)  # run_scene's return codes after Ctrl-C and SIGTERM (checkpoint saved)
 
@@ -75,7 +76,7 @@ def command_settings_hash(command) -> str | None:
 def metrics_match(folder: Path, command) -> bool:
     """Whether folder's metrics.json reads and (given ``command``) comes from the command's settings."""
     try:
-        metrics = json.loads((folder / METRICS).read_text())
+        metrics = json.loads(RunFolder(folder).metrics.read_text())
         return command is None or metrics["provenance"]["settings_hash"] == command_settings_hash(command)
     except (OSError, ValueError, KeyError, TypeError):
         return False
@@ -84,18 +85,19 @@ def metrics_match(folder: Path, command) -> bool:
 def run_state(folder: Path, command=None) -> str:
     """'finished' (a metrics.json of ``command``'s settings, any settings when None), 'stale' (a
     metrics.json of other settings), 'failed' (error.json) or 'pending'."""
-    if (folder / METRICS).exists():
+    run = RunFolder(folder)
+    if run.metrics.exists():
         return "finished" if metrics_match(folder, command) else "stale"
-    return "failed" if (folder / ERROR).exists() else "pending"
+    return "failed" if run.error.exists() else "pending"
 
 
 def read_outcome(folder: Path, command=None) -> dict:
     """What a run folder holds now: {"status", "metrics" | "error"}."""
-    state = run_state(folder, command)
+    state, run = run_state(folder, command), RunFolder(folder)
     if state == "finished":
-        return {"status": state, "metrics": json.loads((folder / METRICS).read_text())}
+        return {"status": state, "metrics": json.loads(run.metrics.read_text())}
     if state == "failed":
-        return {"status": state, "error": json.loads((folder / ERROR).read_text())}
+        return {"status": state, "error": json.loads(run.error.read_text())}
     return {"status": state}
 
 
@@ -113,29 +115,30 @@ def execute_run(run, threads: int | None = None) -> dict:
     given. Returns {"key", "status": "finished" | "failed", "metrics" | "error", "seconds", "host",
     "resumed", "skipped"}; never raises for a failed run."""
     folder = Path(run.folder)
+    files = RunFolder(folder)
     result = {"key": run.key, "host": socket.gethostname(), "seconds": 0.0, "resumed": False, "skipped": False}
     state = run_state(folder, run.command)
     if state == "finished":
         return {**result, **read_outcome(folder, run.command), "skipped": True}
     folder.mkdir(parents=True, exist_ok=True)
     if state == "failed":
-        (folder / ERROR).unlink()
+        files.error.unlink()
     argv = list(run.command)
-    if state == "pending" and (folder / "checkpoint.npz").exists():
+    if state == "pending" and files.checkpoint.exists():
         argv.append("--resume")
         result["resumed"] = True
     else:  # a new run, a retry or a stale result: the folder may hold a previous attempt's outputs
         argv.append("--overwrite")
     start = time.perf_counter()
-    returncode = _call(argv, folder / LOG, threads)
+    returncode = _call(argv, files.log, threads)
     result["seconds"] = time.perf_counter() - start
     if run_state(folder, run.command) == "finished":
         return {**result, **read_outcome(folder, run.command)}
     if returncode in INTERRUPTED:  # Ctrl-C or SIGTERM: run_scene saved a checkpoint; the next invocation resumes it
         return {**result, "status": "pending", "error": {"returncode": returncode, "exception": "interrupted"}}
-    error = {"returncode": returncode, "log_tail": log_tail(folder / LOG), "log": str(folder / LOG),
+    error = {"returncode": returncode, "log_tail": log_tail(files.log), "log": str(files.log),
              "command": argv, "seconds": result["seconds"], "host": result["host"]}
-    (folder / ERROR).write_text(json.dumps(error, indent=2))
+    files.error.write_text(json.dumps(error, indent=2))
     return {**result, "status": "failed", "error": error}
 
 

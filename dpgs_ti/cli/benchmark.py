@@ -27,6 +27,7 @@ os.environ.setdefault("ENABLE_TAICHI_HEADER_PRINT", "false")  # stdout is the pl
 from dpgs_ti.benchmark.suites import DEFAULT_SCENES, DEFAULT_SEEDS, METHODS, SUITES  # noqa: E402
 from dpgs_ti.benchmark.tnt import TNT_BASES, TNT_SCENES, TNT_SEEDS, TNT_VIEW_COUNTS  # noqa: E402
 from dpgs_ti.config import PRESETS  # noqa: E402
+from dpgs_ti.run_folder import RunFolder  # noqa: E402
 
 GPU_PRESET, CPU_PRESET = "paper", "small"
 TNT_SUITE = "tnt"
@@ -117,7 +118,7 @@ def main(argv=None):
 
     if args.dry_run:
         rows = [{"run": r.key, "state": run_state(r.folder, r.command), "command": shlex.join(r.command),
-                 "resume": run_state(r.folder, r.command) == "pending" and (r.folder / "checkpoint.npz").exists()}
+                 "resume": run_state(r.folder, r.command) == "pending" and RunFolder(r.folder).checkpoint.exists()}
                 for r in plan.runs]
         aliases = [{"method": m.name, "same_as": m.same_as} for m in plan.methods if m.same_as]
         if args.json:
