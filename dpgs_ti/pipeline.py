@@ -1,13 +1,14 @@
 """From photos to a mesh: load a scene, initialise, train, extract the mesh, evaluate, report.
 
-``run_scene`` is what the run_scene command (dpgs_ti.cli.run_scene) calls. Outputs in ``out_dir``:
+``run_scene`` is what the run_scene command (dpgs_ti.cli.run_scene) calls. Outputs in ``out_dir``
+(their layout: dpgs_ti.run_folder.RunFolder):
     mesh.ply          TSDF mesh in the scene's world frame (millimetres for DTU-layout scenes)
     gaussians.ply     the trained Gaussians in the standard 3DGS layout, world frame
     metrics.json      settings, timings per stage, peak memory, final losses, Gaussian count,
                       init and prior used, evaluation numbers (DTU Chamfer with its culling protocol,
                       or TNT precision / recall / F-score at tau with the alignment used)
-    config.json       the full resolved configuration (config.run_config_document: training and the
-                      scene-loading, PatchMatch, fusion and initialisation sections)
+    config.json       the full resolved configuration (config.run_config_document: training and a
+                      section per other stage; run_scene --config replays it)
     previews/         per input view: render, depth, normal, confidence, propagated and abnormal-edge masks
     loss_curve.png    every loss term and PSNR over the iterations
     checkpoint.npz    the latest checkpoint (``resume=True`` continues from it)
@@ -25,29 +26,47 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from dpgs_ti import preflight
-from dpgs_ti.config import RunConfig, TrainConfig, as_dict, run_config_document
+from dpgs_ti import arch, preflight
+from dpgs_ti.config import PriorChoiceConfig, RunConfig, TrainConfig, as_dict, run_config_document
+from dpgs_ti.evaluation import tnt
+from dpgs_ti.evaluation.dtu import evaluate_dtu
+from dpgs_ti.evaluation.views import choose_heldout_views, heldout_metrics
+from dpgs_ti.io.checkpoint import load_checkpoint, read_meta, save_checkpoint
+from dpgs_ti.io.ply import to_world, write_gaussians_ply
+from dpgs_ti.mesh import mesh_from_tsdf as marching_cubes
+from dpgs_ti.mesh import fuse_tsdf
+from dpgs_ti.mvs.fusion import colours_8bit, dense_reconstruction
+from dpgs_ti.normal_model import estimate_normals
 from dpgs_ti.provenance import finite_or_none, provenance, run_settings, settings_changes, write_json_atomically
+from dpgs_ti.report import write_report
+from dpgs_ti.resolution import apply_pixel_rule
+from dpgs_ti.run_folder import RunFolder
+from dpgs_ti.train import Trainer
+from scenes.colmap import is_colmap_folder
+from scenes.dtu import IMAGE_SUFFIXES, is_dtu_folder
+from scenes.init_points import InitialPoints, initial_points, ply_points, thin_to_training_pixels
+from scenes.load import load_scene
+from scenes.normal_prior_files import NormalSource, attach_normal_priors
+from scenes.scene import Scene
+from scenes.synthetic import make_scene
 
 DEFAULT_SCENE = "textured_object"
 DEFAULT_VIEWS = (22, 25, 28)  # DTU's small-overlap triple [method §1.1]
-PATCHMATCH_PRIOR = "patchmatch"  # RunOptions.normals value (--normals patchmatch): PatchMatch normals even
-#                                  when the scene has its own normal/ folder
+PATCHMATCH_PRIOR = "patchmatch"  # PriorChoiceConfig.normals value (--normals patchmatch): PatchMatch normals
+#                                  even when the scene has its own normal/ folder
 
 
 @dataclass
 class RunOptions:
-    """What the command line chose besides the RunConfig."""
+    """What the command line chose besides the RunConfig: the scene, its views, the initialisation,
+    the ground truth and the output folder."""
 
     scene: str | None = None  # scene folder; None = the built-in default synthetic scene
     out_dir: str = "out/run"
     views: tuple | None = None  # DTU view indices; default (22, 25, 28) for DTU-layout scenes
     n_views: int | None = None  # COLMAP: that many uniformly sampled views
-    normals: str | None = None  # normal-prior folder; default: see choose_normal_prior
-    normal_model: str | None = None  # ONNX normal estimator (dpgs_ti.normal_model); wins over the scene's normal/
-    normal_model_preset: str = "generic"  # config.NORMAL_MODEL_PRESETS
-    normal_model_overrides: dict | None = None  # NormalModelConfig settings over the preset
     # colmap-dense (PatchMatch fusion) | colmap (sparse SIFT) | random | auto | a PLY (world frame);
     # None = colmap-dense for a user's scene, auto (sparse SIFT) for the built-in default scene
     init: str | None = None
@@ -86,8 +105,6 @@ def with_defaults(opts: RunOptions) -> RunOptions:
 def check_resume(opts: RunOptions, checkpoint: Path, settings: dict) -> list | None:
     """Before any work: the checkpoint exists and was trained with ``settings``; else ValueError
     naming the settings that differ (unless opts.resume_with_changes: then those are returned)."""
-    from dpgs_ti.io.checkpoint import read_meta
-
     if not checkpoint.exists():
         raise FileNotFoundError(f"--resume: no checkpoint at {checkpoint}")
     saved = read_meta(checkpoint)["extra"].get("settings")
@@ -105,54 +122,48 @@ def training_downscale(native_width: int, training_width: int) -> int:
     return max(1, int(round(native_width / training_width)))
 
 
-def choose_normal_prior(opts: RunOptions, folder: Path) -> str:
-    """Which normal prior a run on the scene ``folder`` uses: "patchmatch" when opts.normals is
-    PATCHMATCH_PRIOR, else "given" (opts.normals), else "model"
-    (opts.normal_model: asked for explicitly, so it wins over the scene's own files), else "scene"
+def choose_normal_prior(choice: PriorChoiceConfig, folder: Path) -> str:
+    """Which normal prior a run on the scene ``folder`` uses: "patchmatch" when choice.normals is
+    PATCHMATCH_PRIOR, else "given" (choice.normals), else "model"
+    (choice.model: asked for explicitly, so it wins over the scene's own files), else "scene"
     (the scene's normal/ folder), else "patchmatch" (PatchMatch stereo on the photos)."""
-    if opts.normals and opts.normal_model:
-        raise ValueError(f"give either a normal-prior folder ({opts.normals}) or a normal model "
-                         f"({opts.normal_model}), not both")
-    if opts.normals == PATCHMATCH_PRIOR:
+    if choice.normals and choice.model:
+        raise ValueError(f"give either a normal-prior folder ({choice.normals}) or a normal model "
+                         f"({choice.model}), not both")
+    if choice.normals == PATCHMATCH_PRIOR:
         return "patchmatch"
-    if opts.normals:
+    if choice.normals:
         return "given"
-    if opts.normal_model:
+    if choice.model:
         return "model"
     return "scene" if (folder / "normal").is_dir() else "patchmatch"
 
 
-def run_normal_model(opts: RunOptions, scene, probe, folder: Path, out_dir: Path):
-    """Priors of ``scene``'s views from opts.normal_model, fed the full-size photos of ``probe``,
-    cached in the scene folder's dpgs_cache/normal_model/ (out_dir's when the scene folder is not
-    writable), attached to the views. Returns the NormalModelRun."""
-    from dpgs_ti import arch
-    from dpgs_ti.config import normal_model_preset
-    from dpgs_ti.normal_model import estimate_normals
-    from scenes.normal_prior_files import attach_normal_priors
-
-    config = normal_model_preset(opts.normal_model_preset, opts.normal_model_overrides)
+def run_normal_model(config: RunConfig, scene, probe, folder: Path, run: RunFolder):
+    """Priors of ``scene``'s views from config.prior.model (read as config.normal_model says), fed the
+    full-size photos of ``probe``, cached in the scene folder's dpgs_cache/normal_model/ (the run
+    folder's normal_model/ when the scene folder is not writable), attached to the views. Returns the
+    NormalModelRun."""
     cache = folder / "dpgs_cache" / "normal_model"
     try:
         cache.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        _log(f"scene folder not writable ({err}); caching the model's normals in {out_dir}")
-        cache = out_dir / "normal_model"
-    run = estimate_normals(opts.normal_model, scene.views, cache, config, arch.settings().arch, probe.views)
-    done = (f"reusing the cached maps in {run.folder}" if run.cached else
-            f"{len(scene.views)} views in {run.meta['seconds']:.1f} s on {run.meta['provider']}, "
-            f"cached in {run.folder}")
-    _log(f"normal prior from {opts.normal_model} (preset {opts.normal_model_preset}): {done}")
-    attach_normal_priors(scene, run.folder)
-    return run
+        _log(f"scene folder not writable ({err}); caching the model's normals in {run.normal_model}")
+        cache = run.normal_model
+    model = config.prior.model
+    estimated = estimate_normals(model, scene.views, cache, config.normal_model, arch.settings().arch, probe.views)
+    done = (f"reusing the cached maps in {estimated.folder}" if estimated.cached else
+            f"{len(scene.views)} views in {estimated.meta['seconds']:.1f} s on {estimated.meta['provider']}, "
+            f"cached in {estimated.folder}")
+    _log(f"normal prior from {model} (preset {config.prior.model_preset}): {done}")
+    attach_normal_priors(scene, estimated.folder, config=config.normal_prior)
+    return estimated
 
 
 def load_training_views(folder: Path, views, n_views, config: RunConfig, normals: str | None):
     """(scene at the training resolution (config.train.resolution) with the ``normals`` prior
-    folder, the same views at full size, the integer downscale between them), both loaded with
-    config.scene_load."""
-    from scenes.load import load_scene
-
+    folder, read as config.normal_prior says, the same views at full size, the integer downscale
+    between them), both loaded with config.scene_load."""
     width = config.train.resolution[0]
     probe = load_scene(folder, views=views, n_views=n_views, downscale=1, normals=None, config=config.scene_load)
     native = probe.views[0].camera.width
@@ -160,39 +171,80 @@ def load_training_views(folder: Path, views, n_views, config: RunConfig, normals
     if downscale > 1 and native % downscale:
         raise ValueError(f"scene images are {native} px wide; the training width {width} needs an "
                          f"integer downscale of it (got {native / width:.3f})")
-    scene = load_scene(folder, views=views, n_views=n_views, downscale=downscale, normals=normals,
-                       config=config.scene_load) if (downscale > 1 or normals) else probe
+    source = None if normals is None else NormalSource(Path(normals), config.normal_prior.frame,
+                                                       config.normal_prior.axes)
+    scene = load_scene(folder, views=views, n_views=n_views, downscale=downscale, normals=source,
+                       config=config.scene_load, prior_config=config.normal_prior) if (downscale > 1 or normals) \
+        else probe
     return scene, probe, downscale
 
 
-def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path):
+@dataclass(frozen=True)
+class DenseCloud:
+    """The PatchMatch fusion as its artifact fused.ply stores it, so that a run from memory is the run
+    from the file: points (N, 3) float64 world units holding float32 values, colours (N, 3) float32
+    in [0, 1] holding 8-bit values; stats: the file, the point count, each view's neighbours and
+    consistent fraction, and what set the depth ranges (dense_reconstruction)."""
+
+    points: np.ndarray
+    colours: np.ndarray
+    stats: dict
+
+
+def dense_cloud(dense: dict) -> DenseCloud:
+    """The DenseCloud of dense_reconstruction's result."""
+    cloud = dense["cloud"]
+    return DenseCloud(cloud.points.astype(np.float32).astype(np.float64),
+                      (colours_8bit(cloud.colours) / 255.0).astype(np.float32), {"ply": str(dense["ply"]),
+                                                                                  **dense["stats"]})
+
+
+@dataclass(frozen=True)
+class PreparedScene:
+    """What the scene stage hands on: ``scene`` at the training resolution with its normal prior
+    attached, loaded from ``folder``; prior_used: "scene", "given", "patchmatch" or "model:<file>";
+    normal_model: the model run's summary (NormalModelRun.summary), None without a model;
+    training_downscale: the integer factor from the photos to the training views; dense: the
+    PatchMatch cloud, None when neither the prior nor the initialisation needed PatchMatch."""
+
+    scene: Scene
+    folder: Path
+    prior_used: str
+    normal_model: dict | None
+    training_downscale: int
+    dense: DenseCloud | None
+
+
+def default_scene_folder(opts: RunOptions, config: RunConfig, run: RunFolder) -> Path:
+    """The built-in synthetic scene's folder in the run folder's scene/, generated at the training
+    resolution unless it is there already with the depth and normal maps of opts.views."""
+    width, height = config.train.resolution
+    scene_root = run.scene
+    folder = scene_root / DEFAULT_SCENE
+    info = folder / "scene.json"
+    # depth and normal maps only of the views trained on (the full set is 49 views' worth);
+    # a scene written earlier for other views is rewritten with theirs too
+    written = json.loads(info.read_text()).get("map_views", "all") if info.exists() else []
+    wanted = set(opts.views or DEFAULT_VIEWS)
+    if written != "all" and not wanted <= set(written):
+        map_views = sorted(wanted | set(written))
+        _log(f"generating the default synthetic scene '{DEFAULT_SCENE}' at {width}x{height} in {folder} "
+             f"(about 20 s; depth and normal maps of the views {map_views} only, tools/make_scene.py writes "
+             f"every view's)")
+        t = time.perf_counter()
+        make_scene(DEFAULT_SCENE, scene_root, width=width, height=height, seed=0, map_views=map_views,
+                   progress=_log)
+        _log(f"scene written in {time.perf_counter() - t:.0f} s")
+    return folder
+
+
+def prepare_scene(opts: RunOptions, config: RunConfig, run: RunFolder) -> PreparedScene:
     """Load (or, for the default, generate) the scene at the training resolution, with its normal
     prior (choose_normal_prior); PatchMatch and fusion, when the prior or the initialisation needs
     them, run with config.patchmatch and config.fusion. Fails before any training work with a
     message naming the bad input."""
-    from scenes.colmap import is_colmap_folder
-    from scenes.normal_prior_files import attach_normal_priors
-
     if opts.scene is None:
-        from scenes.synthetic import make_scene
-
-        width, height = config.train.resolution
-        scene_root = out_dir / "scene"
-        folder = scene_root / DEFAULT_SCENE
-        info = folder / "scene.json"
-        # depth and normal maps only of the views trained on (the full set is 49 views' worth);
-        # a scene written earlier for other views is rewritten with theirs too
-        written = json.loads(info.read_text()).get("map_views", "all") if info.exists() else []
-        wanted = set(opts.views or DEFAULT_VIEWS)
-        if written != "all" and not wanted <= set(written):
-            map_views = sorted(wanted | set(written))
-            _log(f"generating the default synthetic scene '{DEFAULT_SCENE}' at {width}x{height} in {folder} "
-                 f"(about 20 s; depth and normal maps of the views {map_views} only, tools/make_scene.py writes "
-                 f"every view's)")
-            t = time.perf_counter()
-            make_scene(DEFAULT_SCENE, scene_root, width=width, height=height, seed=0, map_views=map_views,
-                       progress=_log)
-            _log(f"scene written in {time.perf_counter() - t:.0f} s")
+        folder = default_scene_folder(opts, config, run)
     else:
         folder = Path(opts.scene)
         if not folder.is_dir():
@@ -201,60 +253,62 @@ def prepare_scene(opts: RunOptions, config: RunConfig, out_dir: Path):
     views = opts.views
     if views is None and not colmap and opts.n_views is None:
         views = DEFAULT_VIEWS
-    prior = choose_normal_prior(opts, folder)
-    normals = {"given": opts.normals, "scene": "normal"}.get(prior)
+    prior = choose_normal_prior(config.prior, folder)
+    normals = {"given": config.prior.normals, "scene": "normal"}.get(prior)
     scene, probe, downscale = load_training_views(folder, views, opts.n_views, config, normals)
     if len(scene.views) < 2:
         raise ValueError(f"scene {folder}: {len(scene.views)} view(s) selected; DP-GS needs at least 2")
     preflight.check_scene(scene)
     if opts.init not in (None, "colmap-dense") and str(opts.init).lower().endswith(".ply"):
-        from scenes.init_points import ply_points
-
         preflight.check_initial_points(scene, ply_points(opts.init).xyz, opts.init)
     model_run = None
     if prior == "model":
-        model_run = run_normal_model(opts, scene, probe, folder, out_dir)
-        prior = f"model:{Path(opts.normal_model).name}"
+        model_run = run_normal_model(config, scene, probe, folder, run)
+        prior = f"model:{Path(config.prior.model).name}"
     dense = None
     if prior == "patchmatch" or opts.init == "colmap-dense":
         # no prior files: PatchMatch stereo on the photos gives the normal prior (and the dense cloud)
-        from dpgs_ti.mvs.fusion import dense_reconstruction
-
         _log(f"PatchMatch stereo on the {len(scene.views)} views (normal prior / dense initialisation)")
-        dense = dense_reconstruction(scene, out_dir / "patchmatch", patchmatch_cfg=config.patchmatch,
+        dense = dense_reconstruction(scene, run.patchmatch, patchmatch_cfg=config.patchmatch,
                                      fusion_cfg=config.fusion)
         if prior == "patchmatch":
-            attach_normal_priors(scene, dense["normal_folder"])
-    scene.meta["prior_used"] = prior
-    scene.meta["normal_model"] = None if model_run is None else model_run.summary()
-    scene.meta["training_downscale"] = downscale
-    scene.meta["patchmatch"] = None if dense is None else {"ply": str(dense["ply"]), **dense["stats"]}
-    return scene, folder
+            attach_normal_priors(scene, dense["normal_folder"], config=config.normal_prior)
+    return PreparedScene(scene, folder, prior, None if model_run is None else model_run.summary(), downscale,
+                         None if dense is None else dense_cloud(dense))
 
 
-def find_dtu_ground_truth(opts: RunOptions, scene, folder: Path):
-    """(gt_dir, scan) when DTU-format ground truth is available for this scene, else None."""
+def dense_initial_points(prepared: PreparedScene, voxel_px: float) -> InitialPoints:
+    """The initialisation "colmap-dense": the prepared scene's dense cloud thinned to ``voxel_px``
+    training pixels (thin_to_training_pixels)."""
+    cloud = prepared.dense
+    points = InitialPoints(cloud.points, cloud.colours, "colmap-dense", "colmap-dense",
+                           stats={"points": len(cloud.points), "file": cloud.stats["ply"]})
+    return thin_to_training_pixels(points, prepared.scene, voxel_px)
+
+
+def find_dtu_ground_truth(dtu_gt: str | None, scene, folder: Path):
+    """(gt_dir, scan) when DTU-format ground truth is available for this scene (in ``dtu_gt``, the
+    SampleSet folder given, else in the scene folder), else None."""
     if scene.scan is None:
         return None
-    gt_dir = Path(opts.dtu_gt) if opts.dtu_gt else folder
+    gt_dir = Path(dtu_gt) if dtu_gt else folder
     if (gt_dir / "Points" / "stl" / f"stl{scene.scan:03d}_total.ply").exists():
         return gt_dir, scene.scan
-    if opts.dtu_gt:
+    if dtu_gt:
         raise FileNotFoundError(f"{gt_dir}: no Points/stl/stl{scene.scan:03d}_total.ply for scan {scene.scan}")
     return None
 
 
-def find_tnt_ground_truth(opts: RunOptions, scene, folder: Path):
-    """The Tanks and Temples ground truth of a COLMAP scene (evaluation.tnt.find_tnt_ground_truth:
-    opts.tnt_gt, else in or beside the scene folder), else None."""
-    from dpgs_ti.evaluation import tnt
-
+def find_tnt_ground_truth(tnt_gt: str | None, scene, folder: Path, cfg):
+    """The Tanks and Temples ground truth of a COLMAP scene (evaluation.tnt.find_tnt_ground_truth: in
+    the ``tnt_gt`` folder given, else in or beside the scene folder; its tau from ``cfg``, a
+    TNTConfig), else None."""
     if scene.kind != "colmap":
-        if opts.tnt_gt:
-            raise ValueError(f"--tnt-gt {opts.tnt_gt}: scene {folder} is not a COLMAP scene; Tanks and Temples "
+        if tnt_gt:
+            raise ValueError(f"--tnt-gt {tnt_gt}: scene {folder} is not a COLMAP scene; Tanks and Temples "
                              f"ground truth is in the COLMAP frame")
         return None
-    return tnt.find_tnt_ground_truth(folder, opts.tnt_gt)
+    return tnt.find_tnt_ground_truth(folder, tnt_gt, cfg=cfg)
 
 
 def median_depth_error(trainer, scene) -> float | None:
@@ -273,23 +327,19 @@ def median_depth_error(trainer, scene) -> float | None:
     return float(np.median(np.concatenate(errors)))
 
 
-def load_heldout_views(folder: Path, scene, downscale: int, scene_load) -> list:
+def load_heldout_views(folder: Path, scene, downscale: int, config: RunConfig) -> list:
     """(View, training-frame camera) of the held-out views of a DTU-layout scene
-    (evaluation.views.choose_heldout_views), photos and masks only, at the training resolution,
-    loaded with ``scene_load`` (SceneLoadConfig) as the training views were; [] for other layouts
-    or when every view is trained on."""
-    from dpgs_ti.evaluation.views import choose_heldout_views
-    from scenes.dtu import IMAGE_SUFFIXES, is_dtu_folder
-    from scenes.load import load_scene
-
+    (evaluation.views.choose_heldout_views with config.heldout), photos and masks only, at the
+    training resolution, loaded with config.scene_load as the training views were; [] for other
+    layouts or when every view is trained on."""
     if not is_dtu_folder(folder):
         return []
     n_images = sum(1 for f in (folder / "image").iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
-    picks = choose_heldout_views(n_images, [v.index for v in scene.views])
+    picks = choose_heldout_views(n_images, [v.index for v in scene.views], config.heldout)
     if not picks:
         return []
     heldout = load_scene(folder, views=picks, downscale=downscale, normals=None, ground_truth=False,
-                         config=scene_load)
+                         config=config.scene_load)
     size = (scene.views[0].camera.width, scene.views[0].camera.height)
     if not np.allclose(heldout.scale_mat, scene.scale_mat) or any(
             (v.camera.width, v.camera.height) != size for v in heldout.views):
@@ -300,8 +350,6 @@ def load_heldout_views(folder: Path, scene, downscale: int, scene_load) -> list:
 
 # -- stage 2: training with checkpoints -----------------------------------------------------------
 def _save(trainer, path: Path, settings: dict | None):
-    from dpgs_ti.io.checkpoint import save_checkpoint
-
     extra = {**trainer.state_extra(), "settings": settings}
     save_checkpoint(path, trainer.store, trainer.iteration, trainer.rng, trainer.optimizer, extra)
 
@@ -313,8 +361,6 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
     """Run the remaining iterations; checkpoint on schedule, at the end, and on Ctrl-C or SIGTERM
     (then raise Interrupted). ``settings`` (provenance.run_settings) go into the checkpoint, so that
     a resume can tell whether it continues the same run."""
-    from tqdm import tqdm
-
     interrupted = []
 
     def on_stop(signum, frame):
@@ -370,10 +416,6 @@ def extract_mesh(render_view, cameras, scene, cfg: TrainConfig):
 
     render_view(v) -> the outputs of view v as numpy (alpha, depth in unit-sphere units, color);
     cameras: the views' unit-frame cameras."""
-    from dpgs_ti.mesh import mesh_from_tsdf as marching_cubes
-    from dpgs_ti.mesh import fuse_tsdf
-    from dpgs_ti.resolution import apply_pixel_rule
-
     tsdf = apply_pixel_rule(cfg, cameras).tsdf  # voxel and truncation for these cameras
 
     depths, colors = [], []
@@ -394,26 +436,16 @@ def extract_mesh(render_view, cameras, scene, cfg: TrainConfig):
 def evaluate_mesh(mesh, scene, source, cfg: TrainConfig, **options) -> dict:
     """DTU Chamfer of the world-frame mesh against source = (gt_dir, scan), culled with the default
     protocol when every view has a mask (else none). options go to evaluate_dtu (gt, details)."""
-    from dpgs_ti.evaluation.dtu import evaluate_dtu
-
     masks = [v.mask for v in scene.views] if all(v.mask is not None for v in scene.views) else None
     protocol = cfg.cull.default_protocol if masks is not None else "none"
     return evaluate_dtu(mesh, source[0], source[1], cull=protocol, cameras=scene.cameras, masks=masks,
                         cfg=cfg.dtu_eval, cull_cfg=cfg.cull, **options)
 
 
-def load_run_config(out_dir) -> RunConfig:
-    """The resolved RunConfig that a run folder's config.json (written by run_scene) records."""
-    from dpgs_ti.config import run_config_from_document
-
-    path = Path(out_dir) / "config.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{out_dir}: no config.json (not a run_scene output folder)")
-    return run_config_from_document(json.loads(path.read_text()))
-
-
 # -- stage 5: pictures ----------------------------------------------------------------------------
 def write_previews(trainer, scene, folder: Path):
+    # matplotlib only where a picture is drawn: pyplot takes its backend at import, Agg here, which
+    # must not change the backend of a program that imports this module
     import matplotlib
 
     matplotlib.use("Agg")
@@ -489,41 +521,33 @@ def plot_loss_curve(history, path: Path):
 # -- everything -----------------------------------------------------------------------------------
 def run_scene(opts: RunOptions, config: RunConfig) -> dict:
     """The whole run of ``opts`` with ``config``, each stage given its section; returns metrics.json's content."""
-    from dpgs_ti import arch
-    from dpgs_ti.evaluation.views import heldout_metrics
-    from dpgs_ti.io.ply import write_gaussians_ply
-    from dpgs_ti.io.ply import to_world
-    from dpgs_ti.train import Trainer
-    from scenes.init_points import initial_points, thin_to_training_pixels
-
-    out_dir = Path(opts.out_dir)
-    checkpoint = out_dir / "checkpoint.npz"
+    run = RunFolder(opts.out_dir)
+    checkpoint = run.checkpoint
     opts = with_defaults(opts)
     cfg = config.train
     shaping = run_settings(opts, config)  # every setting that shapes the outputs (arch settings are below)
     preflight.check_options(opts.views, opts.resume, opts.overwrite, opts.resume_with_changes, opts.init)
-    preflight.check_output_folder(out_dir, opts.resume, opts.overwrite)
+    preflight.check_output_folder(run, opts.resume, opts.overwrite)
     resumed_changes = check_resume(opts, checkpoint, shaping) if opts.resume else None
     if opts.resume:  # the run is unfinished again until its new metrics.json is in place
-        (out_dir / "metrics.json").unlink(missing_ok=True)
+        run.metrics.unlink(missing_ok=True)
     timings = {}
     t = time.perf_counter()
-    scene, folder = prepare_scene(opts, config, out_dir)
-    gt = find_dtu_ground_truth(opts, scene, folder)
-    tnt_gt = find_tnt_ground_truth(opts, scene, folder)
+    prepared = prepare_scene(opts, config, run)
+    scene, folder = prepared.scene, prepared.folder
+    gt = find_dtu_ground_truth(opts.dtu_gt, scene, folder)
+    tnt_gt = find_tnt_ground_truth(opts.tnt_gt, scene, folder, config.tnt_eval)
     timings["load_s"] = time.perf_counter() - t
     settings = arch.settings()
     _log(f"scene {folder}: {len(scene.views)} views {[v.index for v in scene.views]} at "
-         f"{scene.views[0].camera.width}x{scene.views[0].camera.height}; normal prior: {scene.meta['prior_used']}; "
+         f"{scene.views[0].camera.width}x{scene.views[0].camera.height}; normal prior: {prepared.prior_used}; "
          f"arch {settings.arch}")
 
     t = time.perf_counter()
     if opts.init == "colmap-dense":
-        points = thin_to_training_pixels(initial_points(scene, scene.meta["patchmatch"]["ply"]), scene,
-                                         cfg.init.dense_voxel_px)
-        points.method = points.requested = "colmap-dense"
+        points = dense_initial_points(prepared, cfg.init.dense_voxel_px)
     else:
-        points = initial_points(scene, opts.init, work_dir=out_dir / "init", colmap_config=config.colmap_init,
+        points = initial_points(scene, opts.init, work_dir=run.init, colmap_config=config.colmap_init,
                                 random_config=config.random_init)
     timings["init_s"] = time.perf_counter() - t
     preflight.check_initial_points(scene, points.xyz, points.requested)
@@ -536,12 +560,10 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
          "cold cache (~/.cache/taichi), depending on the CPU and its load; seconds once cached")
     trainer = Trainer(scene, points.xyz, np.clip(points.rgb, 0, 1), cfg)
     if opts.resume:
-        from dpgs_ti.io.checkpoint import load_checkpoint
-
         state = load_checkpoint(checkpoint, trainer.store)
         trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
         _log(f"resumed from {checkpoint} at iteration {trainer.iteration}")
-    (out_dir / "config.json").write_text(json.dumps(run_config_document(config), indent=2, default=str))
+    run.config.write_text(json.dumps(run_config_document(config), indent=2, default=str))
 
     depth_error_initial = median_depth_error(trainer, scene)
     t = time.perf_counter()
@@ -554,22 +576,21 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
 
     t = time.perf_counter()
     mesh = extract_mesh(trainer.render_view, trainer.cameras, scene, cfg)
-    mesh.export(out_dir / "mesh.ply")
-    write_gaussians_ply(out_dir / "gaussians.ply", to_world(trainer.store.get_params(), scene.scale_mat))
+    mesh.export(run.mesh)
+    write_gaussians_ply(run.gaussians, to_world(trainer.store.get_params(), scene.scale_mat))
     timings["mesh_s"] = time.perf_counter() - t
 
     evaluation = None
     if gt is not None or tnt_gt is not None:
-        from dpgs_ti.evaluation.tnt import evaluate_tnt_mesh
-
         t = time.perf_counter()
-        evaluation = evaluate_mesh(mesh, scene, gt, cfg) if gt is not None else evaluate_tnt_mesh(mesh, tnt_gt)
+        evaluation = evaluate_mesh(mesh, scene, gt, cfg) if gt is not None else \
+            tnt.evaluate_tnt_mesh(mesh, tnt_gt, cfg=config.tnt_eval)
         timings["eval_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    heldout_views = load_heldout_views(folder, scene, scene.meta["training_downscale"], config.scene_load)
-    heldout = heldout_metrics(lambda cam: trainer.render_view(0, camera=cam)["color"], heldout_views) \
-        if heldout_views else None
+    heldout_views = load_heldout_views(folder, scene, prepared.training_downscale, config)
+    heldout = heldout_metrics(lambda cam: trainer.render_view(0, camera=cam)["color"], heldout_views,
+                              config.heldout) if heldout_views else None
     psnr_inputs = trainer.input_psnr()
     _log(f"PSNR of the {len(psnr_inputs)} training views {np.mean(psnr_inputs):.2f} dB; "
          + (f"{len(heldout['views'])} held-out views {heldout['views']}: PSNR {heldout['psnr']:.2f} dB, "
@@ -577,8 +598,8 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
     timings["heldout_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    write_previews(trainer, scene, out_dir / "previews")
-    plot_loss_curve(trainer.history, out_dir / "loss_curve.png")
+    write_previews(trainer, scene, run.previews)
+    plot_loss_curve(trainer.history, run.loss_curve)
     timings["report_s"] = time.perf_counter() - t
 
     last = trainer.history.records[-1] if trainer.history.records else None
@@ -594,7 +615,7 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
         "psnr_inputs": psnr_inputs, "heldout": heldout,
         "depth_error_median": {"start": depth_error_initial, "final": median_depth_error(trainer, scene)},
         "scale_mat_center": scene.unit_center.tolist(), "scale_mat_radius": scene.unit_scale,
-        "normal_prior": scene.meta["prior_used"], "normal_model": scene.meta["normal_model"],
+        "normal_prior": prepared.prior_used, "normal_model": prepared.normal_model,
         "mesh": {"vertices": len(mesh.vertices), "faces": len(mesh.faces)},
         "evaluation": evaluation, "densify_events": trainer.history.densify_events,
         "config": as_dict(trainer.cfg),  # as trained: with the resolution rule's conversions
@@ -602,21 +623,19 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
         "provenance": provenance(shaping),
     }
     metrics = finite_or_none(json.loads(json.dumps(metrics, default=str)))
-    write_run_report(out_dir, metrics)
-    write_json_atomically(out_dir / "metrics.json", metrics)  # last: its presence means the run is complete
+    write_run_report(run, metrics)
+    write_json_atomically(run.metrics, metrics)  # last: its presence means the run is complete
     return metrics
 
 
-def write_run_report(out_dir: Path, metrics: dict) -> Path:
+def write_run_report(run: RunFolder, metrics: dict) -> Path:
     """report.html, with the error map (error_map.png) drawn first when the run has a DTU evaluation."""
-    from dpgs_ti.report import write_report
-
     evaluation = metrics["evaluation"]
     if evaluation and evaluation.get("kind") != "tnt" and evaluation.get("overall") is not None:
-        from dpgs_ti.error_map import error_map
+        from dpgs_ti.error_map import error_map  # here: error_map imports this module
 
-        error_map(out_dir, out_dir / "error_map.png", title=f"{Path(metrics['scene']).name}, views {metrics['views']}",
+        error_map(run.path, run.error_map, title=f"{Path(metrics['scene']).name}, views {metrics['views']}",
                   metrics=metrics)
-    path = write_report(out_dir, metrics)
+    path = write_report(run, metrics)
     _log(f"report: {path}")
     return path

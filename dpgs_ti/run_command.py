@@ -10,6 +10,8 @@ import argparse
 from dpgs_ti.config import NORMAL_MODEL_PRESETS, PRESETS, STAGE_SECTIONS
 from scenes.cli import parse_views
 
+DEFAULT_PRESET = "quick"
+
 
 def parse_setting(text):
     """"KEY=VALUE" -> (KEY, VALUE) (dpgs_ti.config.parse_setting), as an argparse type."""
@@ -29,8 +31,13 @@ def parse_run(argv=None, description=None):
     p.add_argument("scene", nargs="?", help="DTU-layout or COLMAP scene folder (default: built-in synthetic scene)")
     p.add_argument("--views", type=parse_views, help="DTU view indices (default 22,25,28)")
     p.add_argument("--n-views", type=int, help="COLMAP scenes: that many uniformly sampled views")
-    p.add_argument("--preset", default="quick", choices=sorted(PRESETS),
-                   help="settings preset, dpgs_ti/config.py PRESETS (default: %(default)s: 2000 iterations at 400x300)")
+    p.add_argument("--preset", choices=sorted(PRESETS),
+                   help=f"settings preset, dpgs_ti/config/presets.py PRESETS (default: {DEFAULT_PRESET}: 2000 iterations "
+                        f"at 400x300)")
+    p.add_argument("--config", metavar="RUN/config.json",
+                   help="replay the settings of a run from the config.json it wrote (preset, --set, ablation and prior "
+                        "flags included); the flags and --set given beside it change them; not with --preset. The "
+                        "scene, --views, --n-views and --init are given as for the run"),
     p.add_argument("--iters", type=int, help="training iterations, every schedule scaled with it (default: the "
                                              "preset's)")
     p.add_argument("--set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE", dest="settings",
@@ -45,12 +52,12 @@ def parse_run(argv=None, description=None):
                    help="normal prior from this ONNX estimator (needs onnxruntime: pip install \"dpgs-ti[onnx]\"); "
                         "used instead of the scene's own normal/ folder, since you asked for it; not with "
                         "--normals. Its maps are cached in SCENE/dpgs_cache/normal_model/")
-    p.add_argument("--normal-model-preset", default="generic", choices=list(NORMAL_MODEL_PRESETS),
-                   help="the estimator's input/output conventions (dpgs_ti/config.py NORMAL_MODEL_PRESETS; "
-                        "default: %(default)s)")
+    p.add_argument("--normal-model-preset", choices=list(NORMAL_MODEL_PRESETS),
+                   help="the estimator's input/output conventions (dpgs_ti/config/presets.py NORMAL_MODEL_PRESETS; "
+                        "default: generic); the same as --set prior.model_preset=NAME")
     p.add_argument("--normal-model-set", type=parse_setting, action="append", default=[], metavar="KEY=VALUE",
                    help="a NormalModelConfig setting over the preset, e.g. input_size=[480,640] or axes=+x-y-z "
-                        "(repeatable)")
+                        "(repeatable); the same as --set normal_model.KEY=VALUE")
     p.add_argument("--init", default=None,
                    help="colmap-dense (PatchMatch fusion thinned to the training resolution; default for a given "
                         "scene) | colmap (sparse SIFT) | random | auto (colmap, else random, loudly; default for the "
@@ -75,7 +82,7 @@ def parse_run(argv=None, description=None):
                           help="PGSR's geometric + NCC multi-view losses (the benchmark's baseline; use with --no-dp)")
     args = p.parse_args(argv)
 
-    from dpgs_ti.config import dotted_overrides, resolve_run
+    from dpgs_ti.config import changed_run, dotted_overrides, resolve_run, run_config_from_file
     from dpgs_ti.pipeline import RunOptions
 
     overrides = {}
@@ -98,23 +105,35 @@ def parse_run(argv=None, description=None):
         overrides["loss"] = loss
     if args.no_opacity_decay:
         overrides["densify"] = {"opacity_decay": False}
+    prior = {key: value for key, value in (("normals", args.normals), ("model", args.normal_model),
+                                           ("model_preset", args.normal_model_preset)) if value is not None}
+    if prior:
+        overrides["prior"] = prior
+    if args.normal_model_set:
+        overrides["normal_model"] = dict(args.normal_model_set)
+    if args.config and args.preset:
+        p.error("--config replays a run's settings, its preset's included: give --config or --preset, not both")
+    replayed = None
+    if args.config:
+        try:
+            replayed = run_config_from_file(args.config)
+        except ValueError as err:  # the file and the bad setting, named
+            p.error(f"--config {err}")
     try:
-        config = resolve_run(args.preset, dotted_overrides(args.settings, overrides))
+        overrides = dotted_overrides(args.settings, overrides)
+        config = resolve_run(args.preset or DEFAULT_PRESET, overrides) if replayed is None else \
+            changed_run(replayed, overrides)
     except ValueError as err:  # an unknown --set key, named
         p.error(str(err))
-    if args.normal_model:  # bad settings fail here, before a default scene is generated
-        from dpgs_ti.config import normal_model_preset
+    if config.prior.model:  # bad settings fail here, before a default scene is generated
         from dpgs_ti.normal_model import check_config
 
         try:
-            check_config(normal_model_preset(args.normal_model_preset, dict(args.normal_model_set)))
+            check_config(config.normal_model)
         except ValueError as err:
             p.error(str(err))
-    opts = RunOptions(scene=args.scene, out_dir=args.out, views=args.views, n_views=args.n_views,
-                      normals=args.normals, normal_model=args.normal_model,
-                      normal_model_preset=args.normal_model_preset,
-                      normal_model_overrides=dict(args.normal_model_set), init=args.init, dtu_gt=args.dtu_gt,
-                      tnt_gt=args.tnt_gt,
+    opts = RunOptions(scene=args.scene, out_dir=args.out, views=args.views, n_views=args.n_views, init=args.init,
+                      dtu_gt=args.dtu_gt, tnt_gt=args.tnt_gt,
                       resume=args.resume, overwrite=args.overwrite, resume_with_changes=args.resume_with_changes,
                       progress=not args.no_progress)
     return args, opts, config

@@ -31,14 +31,13 @@ def scene_dir(tiny_scene_folder):
 @pytest.fixture
 def no_work(monkeypatch):
     """PatchMatch and the Trainer fail the test if they are reached; arch.init accepts the tests' f64."""
-    import dpgs_ti.mvs.fusion
-    import dpgs_ti.train
+    import dpgs_ti.pipeline
 
     def reached(*args, **kwargs):
         raise AssertionError("the run got past its checks (PatchMatch or training started)")
 
-    monkeypatch.setattr(dpgs_ti.mvs.fusion, "dense_reconstruction", reached)
-    monkeypatch.setattr(dpgs_ti.train, "Trainer", reached)
+    monkeypatch.setattr(dpgs_ti.pipeline, "dense_reconstruction", reached)
+    monkeypatch.setattr(dpgs_ti.pipeline, "Trainer", reached)
     monkeypatch.setenv("DPGS_DTYPE", "f64")
 
 
@@ -89,8 +88,7 @@ def test_set_values_are_checked_against_the_setting_type(capsys, tmp_path):
 def test_set_reaches_the_stages_before_training(scene_dir, tmp_path, capsys, no_work, monkeypatch):
     """--set patchmatch.* / fusion.* / scene_load.* / random_init.* arrive where those stages run, beside
     the TrainConfig settings; an unknown key in a section is refused with its name."""
-    import dpgs_ti.mvs.fusion
-    import scenes.init_points
+    import dpgs_ti.pipeline
     from scenes.load import load_scene
 
     reached = {}
@@ -101,8 +99,8 @@ def test_set_reaches_the_stages_before_training(scene_dir, tmp_path, capsys, no_
             raise ValueError(f"{name} reached")
         return stop
 
-    monkeypatch.setattr(dpgs_ti.mvs.fusion, "dense_reconstruction", stage_reached("patchmatch"))
-    monkeypatch.setattr(scenes.init_points, "initial_points", stage_reached("init"))
+    monkeypatch.setattr(dpgs_ti.pipeline, "dense_reconstruction", stage_reached("patchmatch"))
+    monkeypatch.setattr(dpgs_ti.pipeline, "initial_points", stage_reached("init"))
     code, err = run_cli([scene_dir, "--init", "colmap-dense", "--out", tmp_path / "dense",
                          "--set", "patchmatch.iterations=2", "--set", "fusion.max_cost=0.4",
                          "--set", "scene_load.depth_range_margin=3"], capsys)
@@ -157,6 +155,68 @@ def test_settings_of_a_default_run_hash_as_before_the_sections_were_settable(sce
     assert settings_hash(changed) != settings_hash(settings)
 
 
+
+def test_prior_model_and_evaluation_sections_are_settable_and_keep_the_hash_of_older_runs():
+    """The normal-prior choice, the normal model, the held-out views and the TNT evaluation are RunConfig
+    sections (config.json holds them, --set reaches them); the settings document keeps the prior choice
+    where older code had it ("run"), and leaves out the evaluation sections at their defaults."""
+    from dpgs_ti.config import normal_model_preset
+    from dpgs_ti.pipeline import RunOptions, with_defaults
+    from dpgs_ti.provenance import run_settings, settings_hash
+
+    opts = with_defaults(RunOptions(scene="scene", views=(22, 25, 28)))
+    settings = run_settings(opts, resolve_run("small"))
+    assert settings["run"] == {"scene": "scene", "views": [22, 25, 28], "n_views": None, "normals": None,
+                               "normal_model": None, "normal_model_preset": "generic", "normal_model_overrides": {},
+                               "init": "colmap-dense", "dtu_gt": None, "tnt_gt": None}
+    assert settings["normal_model"] is None and not {"prior", "heldout", "tnt_eval"} & set(settings)
+    _, _, config = parse_run(["--normal-model", "m.onnx", "--normal-model-preset", "dsine", "--normal-model-set",
+                              "axes=+x+y+z", "--set", "heldout.count=3", "--set", "normal_prior.axes=opengl"])
+    assert config.prior.model == "m.onnx" and config.normal_model == normal_model_preset("dsine", {"axes": "+x+y+z"})
+    assert config.heldout.count == 3 and config.normal_prior.axes == "opengl"
+    model_run = run_settings(opts, config)
+    assert model_run["run"]["normal_model_overrides"] == {"axes": "+x+y+z"}
+    assert model_run["normal_model"] == json.loads(json.dumps(as_dict(config.normal_model)))
+    assert model_run["heldout"]["count"] == 3 and "tnt_eval" not in model_run
+    document = json.loads(json.dumps(run_config_document(config)))
+    assert document["prior"]["model_preset"] == "dsine" and document["heldout"]["count"] == 3
+    assert run_config_from_document(document) == config
+    for setting in ("prior.normals=patchmatch", "tnt_eval.seed=1", "normal_model.scale=2"):
+        _, _, changed = parse_run(["--set", setting])
+        assert settings_hash(run_settings(opts, changed)) != settings_hash(settings), setting
+
+
+
+def test_config_json_replays_a_run_and_set_applies_on_top(tmp_path, capsys):
+    """run_scene --config OUT/config.json: the RunConfig that file records (document -> RunConfig ->
+    document is the identity for every preset), flags and --set changing it; a bad file is named."""
+    from dpgs_ti.config import PRESETS, changed_run
+
+    for preset in PRESETS:
+        document = json.loads(json.dumps(run_config_document(resolve_run(preset)), default=str))
+        assert json.loads(json.dumps(run_config_document(run_config_from_document(document)), default=str)) == document
+    config = resolve_run("small", {"confidence": {"tau": 0.7}, "patchmatch": {"iterations": 2},
+                                   "prior": {"normals": "patchmatch"}, "normal_model": {"axes": "+x-y-z"}})
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(run_config_document(config), indent=2, default=str))  # as run_scene writes it
+    assert parse_run(["--config", str(path)])[2] == config
+    _, _, changed = parse_run(["--config", str(path), "--set", "confidence.tau=0.5", "--no-dp", "--iters", "500"])
+    assert changed == changed_run(config, {"confidence": {"tau": 0.5}, "loss": {"use_dp": False}, "iterations": 500})
+    assert changed.train.densify.until_iter == config.train.densify.until_iter // 2  # schedules rescaled
+    assert changed.patchmatch.iterations == 2 and changed.prior.normals == "patchmatch"
+    bad = tmp_path / "bad.json"
+    for text, named in (('{"confidence": {"tauu": 1}}', "ConfidenceConfig has no setting 'tauu'"),
+                        ('{"patchmatch": {"iterations": "many"}}', "patchmatch.iterations = 'many'"),
+                        ("{not json", "not valid JSON"), ("[1, 2]", "not a run's config.json")):
+        bad.write_text(text)
+        code, err = run_cli(["--config", bad, "--out", tmp_path / "o"], capsys)
+        assert code == 2 and f"--config {bad}: " in err and named in err, (text, err)
+    code, err = run_cli(["--config", tmp_path / "missing.json", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and f"--config {tmp_path / 'missing.json'}: cannot read it" in err, err
+    code, err = run_cli(["--config", path, "--preset", "small", "--out", tmp_path / "o"], capsys)
+    assert code == 2 and "give --config or --preset, not both" in err, err
+
+
 # -- options and the output folder -------------------------------------------------------------------
 
 def test_duplicate_views_are_refused_by_name(scene_dir, tmp_path, capsys, no_work):
@@ -186,6 +246,7 @@ def test_output_folder_that_is_a_file_or_unwritable(scene_dir, tmp_path, capsys,
 
 def test_folder_of_another_run_is_refused_unless_resume_or_overwrite(scene_dir, tmp_path, capsys, no_work):
     from dpgs_ti.preflight import check_output_folder
+    from dpgs_ti.run_folder import RunFolder
 
     out = tmp_path / "finished"
     out.mkdir()
@@ -195,7 +256,7 @@ def test_folder_of_another_run_is_refused_unless_resume_or_overwrite(scene_dir, 
     code, err = run_cli([scene_dir, "--out", out], capsys)
     assert code == 2 and "holds another run's outputs (config.json, metrics.json, mesh.ply)" in err, err
     assert "--overwrite" in err and (out / "mesh.ply").read_text() == "old"  # nothing touched
-    assert sorted(check_output_folder(out, resume=False, overwrite=True)) == ["config.json", "mesh.ply", "metrics.json"]
+    assert sorted(check_output_folder(RunFolder(out), resume=False, overwrite=True)) == ["config.json", "mesh.ply", "metrics.json"]
     assert sorted(p.name for p in out.iterdir()) == ["run.log"]  # the old outputs are gone, the log stays
     code, err = run_cli([scene_dir, "--out", out, "--resume", "--overwrite"], capsys)
     assert code == 2 and "give one of them" in err

@@ -12,8 +12,11 @@ PACKAGES = ("dpgs_ti", "fields", "scenes")
 OUTSIDE = ("tools", "tests")  # what no package module nor script may import
 
 LAYERS = (
-    ("core types", ("dpgs_ti", "dpgs_ti.arch", "dpgs_ti.camera", "dpgs_ti.config", "dpgs_ti.rotations", "dpgs_ti.io",
-                    "dpgs_ti.io.checkpoint", "dpgs_ti.io.ply")),
+    ("core types", ("dpgs_ti", "dpgs_ti.arch", "dpgs_ti.camera", "dpgs_ti.config", "dpgs_ti.config.evaluation",
+                    "dpgs_ti.config.init", "dpgs_ti.config.mvs", "dpgs_ti.config.paper", "dpgs_ti.config.presets",
+                    "dpgs_ti.config.prior", "dpgs_ti.config.raster", "dpgs_ti.config.run", "dpgs_ti.config.scene",
+                    "dpgs_ti.config.settings", "dpgs_ti.config.train", "dpgs_ti.config.tsdf", "dpgs_ti.rotations",
+                    "dpgs_ti.io", "dpgs_ti.io.checkpoint", "dpgs_ti.io.ply")),
     ("fields", ("fields", "fields.frame", "fields.gaussians", "fields.zeroing")),
     ("scenes", ("scenes", "scenes.assemble", "scenes.cli", "scenes.colmap", "scenes.dtu", "scenes.imageio",
                 "scenes.init_points", "scenes.load", "scenes.motorcycle", "scenes.normal_prior_files", "scenes.scene",
@@ -34,7 +37,7 @@ LAYERS = (
     ("evaluation", ("dpgs_ti.evaluation", "dpgs_ti.evaluation.culling", "dpgs_ti.evaluation.dtu",
                     "dpgs_ti.evaluation.tnt", "dpgs_ti.evaluation.views")),
     ("run", ("dpgs_ti.pipeline", "dpgs_ti.preflight", "dpgs_ti.provenance", "dpgs_ti.remesh", "dpgs_ti.report",
-             "dpgs_ti.error_map", "dpgs_ti.run_command")),
+             "dpgs_ti.error_map", "dpgs_ti.run_command", "dpgs_ti.run_folder")),
     ("benchmark", ("dpgs_ti.benchmark", "dpgs_ti.benchmark.plots", "dpgs_ti.benchmark.report",
                    "dpgs_ti.benchmark.runner", "dpgs_ti.benchmark.suites", "dpgs_ti.benchmark.tnt")),
     ("cli", ("dpgs_ti.cli", "dpgs_ti.cli.benchmark", "dpgs_ti.cli.eval_scene", "dpgs_ti.cli.make_scene",
