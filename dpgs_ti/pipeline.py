@@ -69,7 +69,7 @@ class RunOptions:
     n_views: int | None = None  # COLMAP: that many uniformly sampled views
     # colmap-dense (PatchMatch fusion) | colmap (sparse SIFT) | random | auto | a PLY (world frame);
     # None = colmap-dense for a user's scene, auto (sparse SIFT) for the built-in default scene
-    init: str | None = None
+    init_method: str | None = None
     dtu_gt: str | None = None  # SampleSet-layout ground truth; default: the scene folder if it has it
     tnt_gt: str | None = None  # Tanks and Temples evaluation folder; default: in or beside a COLMAP scene folder
     resume: bool = False
@@ -97,8 +97,8 @@ def _log(msg: str):
 
 def with_defaults(opts: RunOptions) -> RunOptions:
     """``opts`` with the defaults that depend on other options filled in (the initialisation)."""
-    if opts.init is None:
-        return dataclasses.replace(opts, init="auto" if opts.scene is None else "colmap-dense")
+    if opts.init_method is None:
+        return dataclasses.replace(opts, init_method="auto" if opts.scene is None else "colmap-dense")
     return opts
 
 
@@ -259,14 +259,14 @@ def prepare_scene(opts: RunOptions, config: RunConfig, run: RunFolder) -> Prepar
     if len(scene.views) < 2:
         raise ValueError(f"scene {folder}: {len(scene.views)} view(s) selected; DP-GS needs at least 2")
     preflight.check_scene(scene)
-    if opts.init not in (None, "colmap-dense") and str(opts.init).lower().endswith(".ply"):
-        preflight.check_initial_points(scene, ply_points(opts.init).xyz, opts.init)
+    if opts.init_method not in (None, "colmap-dense") and str(opts.init_method).lower().endswith(".ply"):
+        preflight.check_initial_points(scene, ply_points(opts.init_method).xyz, opts.init_method)
     model_run = None
     if prior == "model":
         model_run = run_normal_model(config, scene, probe, folder, run)
         prior = f"model:{Path(config.prior.model).name}"
     dense = None
-    if prior == "patchmatch" or opts.init == "colmap-dense":
+    if prior == "patchmatch" or opts.init_method == "colmap-dense":
         # no prior files: PatchMatch stereo on the photos gives the normal prior (and the dense cloud)
         _log(f"PatchMatch stereo on the {len(scene.views)} views (normal prior / dense initialisation)")
         dense = dense_reconstruction(scene, run.patchmatch, patchmatch_cfg=config.patchmatch,
@@ -526,7 +526,7 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
     opts = with_defaults(opts)
     cfg = config.train
     shaping = run_settings(opts, config)  # every setting that shapes the outputs (arch settings are below)
-    preflight.check_options(opts.views, opts.resume, opts.overwrite, opts.resume_with_changes, opts.init)
+    preflight.check_options(opts.views, opts.resume, opts.overwrite, opts.resume_with_changes, opts.init_method)
     preflight.check_output_folder(run, opts.resume, opts.overwrite)
     resumed_changes = check_resume(opts, checkpoint, shaping) if opts.resume else None
     if opts.resume:  # the run is unfinished again until its new metrics.json is in place
@@ -544,10 +544,10 @@ def run_scene(opts: RunOptions, config: RunConfig) -> dict:
          f"arch {settings.arch}")
 
     t = time.perf_counter()
-    if opts.init == "colmap-dense":
+    if opts.init_method == "colmap-dense":
         points = dense_initial_points(prepared, cfg.init.dense_voxel_px)
     else:
-        points = initial_points(scene, opts.init, work_dir=run.init, colmap_config=config.colmap_init,
+        points = initial_points(scene, opts.init_method, work_dir=run.init, colmap_config=config.colmap_init,
                                 random_config=config.random_init)
     timings["init_s"] = time.perf_counter() - t
     preflight.check_initial_points(scene, points.xyz, points.requested)

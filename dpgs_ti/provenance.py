@@ -51,6 +51,7 @@ def run_settings(opts, config) -> dict:
     prior_choice_settings): a run at the defaults has the document, and so the settings hash, that
     older code gave the same run, which the benchmark's finished-run check and --resume compare."""
     run = {k: v for k, v in dataclasses.asdict(opts).items() if k not in NOT_SETTINGS}
+    run["init"] = run.pop("init_method")  # the name older code recorded (RunOptions.init)
     later = {name: as_dict(getattr(config, name)) for name in LATER_SECTIONS
              if getattr(config, name) != getattr(RunConfig(), name)}
     return _plain({

@@ -132,7 +132,7 @@ def parse_run(argv=None, description=None):
             check_config(config.normal_model)
         except ValueError as err:
             p.error(str(err))
-    opts = RunOptions(scene=args.scene, out_dir=args.out, views=args.views, n_views=args.n_views, init=args.init,
+    opts = RunOptions(scene=args.scene, out_dir=args.out, views=args.views, n_views=args.n_views, init_method=args.init,
                       dtu_gt=args.dtu_gt, tnt_gt=args.tnt_gt,
                       resume=args.resume, overwrite=args.overwrite, resume_with_changes=args.resume_with_changes,
                       progress=not args.no_progress)

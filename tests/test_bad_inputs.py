@@ -149,6 +149,7 @@ def test_settings_of_a_default_run_hash_as_before_the_sections_were_settable(sce
     older = {"scene_load": SceneLoadConfig(), "normal_prior": NormalPriorConfig(), "patchmatch": PatchMatchConfig(),
              "fusion": FusionConfig(), "colmap_init": ColmapInitConfig(), "random_init": RandomInitConfig()}
     assert set(settings) == {"train", "run", "normal_model", *older}
+    assert settings["run"]["init"] == "colmap-dense"  # RunOptions.init_method, under its older name
     for name, defaults in older.items():
         assert settings[name] == json.loads(json.dumps(as_dict(defaults))), name
     changed = run_settings(opts, resolve_run("quick", {"patchmatch": {"iterations": 2}}))

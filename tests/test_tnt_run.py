@@ -46,7 +46,7 @@ def tnt_run(tnt_scene, tmp_path_factory):
                                    "gaussians": {"initial_capacity": 1 << 12},
                                    "densify": {"max_gaussians": 1 << 12},  # no growth: each recompiles (test_train.py)
                                    "tsdf": TSDF_PRESETS["2dgs_tnt"]})
-    metrics = run_scene(RunOptions(scene=str(tnt_scene), out_dir=str(out / "run"), n_views=5, init=str(init),
+    metrics = run_scene(RunOptions(scene=str(tnt_scene), out_dir=str(out / "run"), n_views=5, init_method=str(init),
                                    progress=False), config)
     return out / "run", metrics
 

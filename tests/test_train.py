@@ -56,7 +56,7 @@ def finished_run(tiny_scene, tmp_path_factory):
 
     folder, _, _, init_path = tiny_scene
     out = tmp_path_factory.mktemp("run")
-    metrics = run_scene(RunOptions(scene=str(folder), out_dir=str(out), init=str(init_path), progress=False),
+    metrics = run_scene(RunOptions(scene=str(folder), out_dir=str(out), init_method=str(init_path), progress=False),
                         RunConfig(train=tiny_config()))
     return out, metrics
 
