@@ -22,6 +22,8 @@ run's footprint z / fx (z: median distance of the camera centres from the unit s
                                                              within 0.1 mm of each other)
     densify.abs_split_min_radius_px,          20 px          20 s
             max_screen_radius_px
+    densify.max_gaussians                     6,000,000      min(6M, gaussians_per_pixel x W x H) of the
+                                                             training frame, where the budget is set
     tsdf.voxel_size, tsdf.sdf_trunc           0.002, 0.008   x footprint / reference_footprint
                                                              (trunc also x trunc_factor)
 
@@ -56,6 +58,15 @@ def pixel_footprint(cameras: list[Camera]) -> float:
     return float(np.median([np.linalg.norm(c.center) / c.fx for c in cameras]))
 
 
+def gaussian_budget(densify, cameras: list[Camera]) -> int:
+    """densify.max_gaussians, lowered to densify.gaussians_per_pixel x W x H of the training frame
+    (median over ``cameras``) where that budget is set (> 0)."""
+    if densify.gaussians_per_pixel <= 0:
+        return densify.max_gaussians
+    pixels = float(np.median([c.width * c.height for c in cameras]))
+    return min(densify.max_gaussians, int(round(densify.gaussians_per_pixel * pixels)))
+
+
 def apply_pixel_rule(cfg: TrainConfig, cameras: list[Camera]) -> TrainConfig:
     """``cfg`` with its pixel- and voxel-denominated settings converted for ``cameras`` (the
     unit-sphere training cameras) by the rule of cfg.pixel_rule (module docstring). Rule "none"
@@ -79,7 +90,8 @@ def apply_pixel_rule(cfg: TrainConfig, cameras: list[Camera]) -> TrainConfig:
                   "partner_radius": nearest_int(edges.partner_radius * s),
                   "normal_edge_dilation": nearest_int(edges.normal_edge_dilation * s)},
         "densify": {"abs_split_min_radius_px": densify.abs_split_min_radius_px * s,
-                    "max_screen_radius_px": densify.max_screen_radius_px * s},
+                    "max_screen_radius_px": densify.max_screen_radius_px * s,
+                    "max_gaussians": gaussian_budget(densify, cameras)},
         "tsdf": {"voxel_size": tsdf.voxel_size * length, "sdf_trunc": tsdf.sdf_trunc * length * rule.trunc_factor},
         "pixel_rule": {"pixel_scale": s, "footprint": footprint},
     })

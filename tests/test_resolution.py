@@ -6,7 +6,7 @@ the same cameras train at 800x600 and at 400x300, on the DTU-like rig and on sta
 import numpy as np
 import pytest
 
-from dpgs_ti.config import PRESETS, TrainConfig, override, resolve
+from dpgs_ti.config import PRESETS, DensifyConfig, TrainConfig, override, resolve
 from dpgs_ti.resolution import apply_pixel_rule, pixel_footprint
 from scenes.synthetic.rig import dtu_cameras, ring_cameras
 
@@ -93,11 +93,17 @@ def test_quick_preset_values_and_paper_untouched():
     assert quick.confidence.patch_radius == 1  # side 3 px = 6 reference px, nearest odd side to 3.5 px
     assert quick.propagation.iterations == 5  # t scales: 5 rings of 400x300 = 10 of 800x600
     assert quick.edges.depth_relative_step == pytest.approx(0.02)
+    # the Gaussian budget counts training pixels: half of 400x300, and of 800x600 for the same preset
+    assert quick.densify.max_gaussians == 60_000
+    assert apply_pixel_rule(resolve("quick"), dtu_rig(800, 600)).densify.max_gaussians == 240_000
+    assert apply_pixel_rule(override(resolve("quick"), {"densify": {"gaussians_per_pixel": 0.0}}),
+                            cams).densify.max_gaussians == DensifyConfig().max_gaussians
     # applying twice changes nothing (the applied scale is recorded)
     assert apply_pixel_rule(quick, cams) == quick
     # paper: the rule is off, every constant as published, whatever the cameras
     paper = resolve("paper")
     assert "pixel_rule" not in PRESETS["paper"] and paper.pixel_rule.rule == "none"
     assert apply_pixel_rule(paper, cams) == paper
+    assert paper.densify.gaussians_per_pixel == 0.0 and paper.densify.max_gaussians == 6_000_000
     with pytest.raises(ValueError, match="pixel_rule.rule"):
         apply_pixel_rule(override(paper, {"pixel_rule": {"rule": "pixels"}}), cams)

@@ -20,8 +20,13 @@ from dpgs_ti.config.tsdf import TSDFConfig
 # * pixel- and voxel-denominated settings follow the resolution rule (PixelRuleConfig "focal");
 # * named deviations, fixed before any Chamfer was seen: L_dp and PGSR's L_geo / L_ncc only where
 #   alpha > 0.5 (the threshold of L_normal and of the mesh's depths; GeometryLossConfig), and the
-#   Gaussians that no training view can see are pruned (DensifyConfig.prune_unseen).
-SHORT_RUN = {"densify_end": 0.5, "decay_end": 0.5, "position_lr_iterations": 10_000}
+#   Gaussians that no training view can see are pruned (DensifyConfig.prune_unseen);
+# * a Gaussian budget of half the training pixels (DensifyConfig.gaussians_per_pixel): the dense
+#   initialisation is thinned to one point per 2x2 pixels of surface (init.dense_voxel_px), and
+#   densification may double that, no more. At 400x300 the cap is 60,000: the built-in scene
+#   (15-17K Gaussians) never reaches it; on 800x600 scene folders densification otherwise grows to
+#   125-250K Gaussians (README, "The initial cloud and the Gaussian budget", for the measurements).
+SHORT_RUN = {"densify_end": 0.5, "decay_end": 0.5, "position_lr_iterations": 10_000, "gaussians_per_pixel": 0.5}
 
 
 def short_run(iterations: int, resolution: tuple) -> dict:
@@ -34,7 +39,7 @@ def short_run(iterations: int, resolution: tuple) -> dict:
             "loss": {"geometry": {"dp_min_alpha": 0.5, "pgsr_min_alpha": 0.5}},
             "densify": {"until_iter": int(round(SHORT_RUN["densify_end"] * iterations)),
                         "opacity_decay_until_iter": int(round(SHORT_RUN["decay_end"] * iterations)),
-                        "prune_unseen": True},
+                        "prune_unseen": True, "gaussians_per_pixel": SHORT_RUN["gaussians_per_pixel"]},
             "pixel_rule": {"rule": "focal"}}
 
 

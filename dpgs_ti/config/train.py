@@ -171,6 +171,10 @@ class DensifyConfig:
     abs_split_min_radius_px: float = 20.0  # AbsGS split needs max_radius2d > 20 px [method §2.8]
     max_abs_split_points: int = 50_000  # AbsGS split cap per step, enforced by quantile [method §2.8]
     max_gaussians: int = 6_000_000  # total cap (PGSR max_all_points) [method §2.8]
+    # A budget per training pixel (our rule, off = PGSR): with the resolution rule the cap becomes
+    # min(max_gaussians, budget x W x H of the training frame) (resolution.py); the reduced presets
+    # set it (SHORT_RUN["gaussians_per_pixel"]). 0 = no budget.
+    gaussians_per_pixel: float = 0.0
     split_children: int = 2  # N = 2 [method §2.8]
     split_scale_divisor: float = 1.6  # child scale = s / (0.8 N) [method §2.8]
     min_opacity: float = 0.005  # prune opacity < 0.005 (opacity_cull_threshold, DTU) [method §2.8, §3]
