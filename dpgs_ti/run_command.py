@@ -2,15 +2,37 @@
 
 The command (dpgs_ti.cli.run_scene) parses its arguments here, and so does the benchmark, which names
 each run by its command line and must know the settings hash that command records
-(benchmark.runner.command_settings_hash); the ablation flags' meaning is decided here only.
+(benchmark.runner.command_settings_hash); the ablation flags' meaning is decided here only (ABLATIONS).
 """
 
 import argparse
+from typing import NamedTuple
 
 from dpgs_ti.config import NORMAL_MODEL_PRESETS, PRESETS, STAGE_SECTIONS
 from scenes.cli import parse_views
 
 DEFAULT_PRESET = "quick"
+
+
+class Ablation(NamedTuple):
+    """What an ablation flag of run_scene stands for: the setting it changes, by the dotted name that
+    --set takes, and the value it gives it."""
+
+    setting: str
+    value: bool
+    help: str
+
+
+# The ablation flags (the paper's Table 4) and the PGSR-style baseline, by flag. parse_run applies
+# them before --set; the benchmark's methods (benchmark.suites) name their overrides through them.
+ABLATIONS = {
+    "--no-normal-loss": Ablation("loss.use_normal_prior", False, "drop L_normal"),
+    "--no-opacity-decay": Ablation("densify.opacity_decay", False, "drop the opacity decay"),
+    "--no-dp": Ablation("loss.use_dp", False, "drop L_dp (confidence + propagation)"),
+    "--no-ds": Ablation("loss.use_ds", False, "drop L_ds (abnormal depth-edge smoothing)"),
+    "--pgsr-multiview": Ablation("loss.use_pgsr_multiview", True,
+                                 "PGSR's geometric + NCC multi-view losses (the benchmark's baseline; use with --no-dp)"),
+}
 
 
 def parse_setting(text):
@@ -74,12 +96,9 @@ def parse_run(argv=None, description=None):
     p.add_argument("--overwrite", action="store_true", help="replace the outputs of another run in --out")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     ablation = p.add_argument_group("ablations (the paper's Table 4) and the PGSR-style baseline")
-    ablation.add_argument("--no-normal-loss", action="store_true", help="drop L_normal")
-    ablation.add_argument("--no-opacity-decay", action="store_true", help="drop the opacity decay")
-    ablation.add_argument("--no-dp", action="store_true", help="drop L_dp (confidence + propagation)")
-    ablation.add_argument("--no-ds", action="store_true", help="drop L_ds (abnormal depth-edge smoothing)")
-    ablation.add_argument("--pgsr-multiview", action="store_true",
-                          help="PGSR's geometric + NCC multi-view losses (the benchmark's baseline; use with --no-dp)")
+    for flag, meaning in ABLATIONS.items():
+        ablation.add_argument(flag, action="append_const", const=(meaning.setting, meaning.value), default=[],
+                              dest="ablations", help=meaning.help)
     args = p.parse_args(argv)
 
     from dpgs_ti.config import changed_run, dotted_overrides, resolve_run, run_config_from_file
@@ -92,19 +111,6 @@ def parse_run(argv=None, description=None):
         overrides["iterations"] = args.iters
     if args.seed is not None:
         overrides["seed"] = args.seed
-    loss = {}
-    if args.no_normal_loss:
-        loss["use_normal_prior"] = False
-    if args.no_dp:
-        loss["use_dp"] = False
-    if args.no_ds:
-        loss["use_ds"] = False
-    if args.pgsr_multiview:
-        loss["use_pgsr_multiview"] = True
-    if loss:
-        overrides["loss"] = loss
-    if args.no_opacity_decay:
-        overrides["densify"] = {"opacity_decay": False}
     prior = {key: value for key, value in (("normals", args.normals), ("model", args.normal_model),
                                            ("model_preset", args.normal_model_preset)) if value is not None}
     if prior:
@@ -120,7 +126,7 @@ def parse_run(argv=None, description=None):
         except ValueError as err:  # the file and the bad setting, named
             p.error(f"--config {err}")
     try:
-        overrides = dotted_overrides(args.settings, overrides)
+        overrides = dotted_overrides(args.settings, dotted_overrides(args.ablations, overrides))
         config = resolve_run(args.preset or DEFAULT_PRESET, overrides) if replayed is None else \
             changed_run(replayed, overrides)
     except ValueError as err:  # an unknown --set key, named

@@ -36,12 +36,17 @@ def test_plan_has_every_run_once_with_its_exact_command(tmp_path):
     dp = plan.run_for("textured_object", "dp", 1)
     assert dp.folder == tmp_path / "runs" / "textured_object" / "dp" / "seed1"
     assert dp.command == ("python", "-m", "dpgs_ti.cli.run_scene", scene, "--preset", "small", "--seed", "1",
-                          "--out", str(dp.folder), "--no-progress", "--no-ds")
-    assert plan.run_for("textured_object", "rgb", 0).command[-4:] == (
-        "--no-normal-loss", "--no-opacity-decay", "--no-dp", "--no-ds")
+                          "--out", str(dp.folder), "--no-progress", "--set", "loss.use_ds=false")
+    assert plan.run_for("textured_object", "rgb", 0).command[11:] == (
+        "--set", "loss.use_normal_prior=false", "--set", "densify.opacity_decay=false", "--set", "loss.use_dp=false",
+        "--set", "loss.use_ds=false")
     assert plan.run_for("smooth_curves", "tau0.7", 0).command[-2:] == ("--set", "confidence.tau=0.7")
     assert plan.run_for("smooth_curves", "t4", 0).command[-2:] == ("--set", "propagation.iterations=4")
-    assert plan.run_for("textured_object", "pgsr", 0).command[-2:] == ("--no-dp", "--pgsr-multiview")
+    assert plan.run_for("textured_object", "pgsr", 0).command[11:] == (
+        "--set", "loss.use_dp=false", "--set", "loss.use_pgsr_multiview=true")
+    assert [m.components() for m in (METHODS["decay"], METHODS["pgsr"])] == [
+        {"L_normal": True, "O.D.": True, "L_dp": False, "L_ds": False},
+        {"L_normal": True, "O.D.": True, "L_dp": False, "L_ds": True}]
     # aliases are the full run itself
     assert plan.run_for("textured_object", "tau0.6", 1) is plan.run_for("textured_object", "full", 1)
     assert plan.run_for("textured_object", "t10", 0) is plan.run_for("textured_object", "full", 0)
@@ -51,10 +56,10 @@ def test_other_suites_and_method_overrides(tmp_path):
     plan = build_plan(tmp_path, "paper", ["sharp_planar"], [3], ["priors", "init", "views"], extra=("--iters", "5"))
     scene = tmp_path / "scenes" / "sharp_planar"
     tails = {r.method: r.command[11:] for r in plan.runs}
-    assert tails == {"prior_gt": ("--normals", f"{scene}/normal_gt", "--iters", "5"),
-                     "prior_medium": ("--normals", f"{scene}/normal_medium", "--iters", "5"),
-                     "prior_coarse": ("--normals", f"{scene}/normal_coarse", "--iters", "5"),
-                     "prior_patchmatch": ("--normals", "patchmatch", "--iters", "5"),
+    assert tails == {"prior_gt": ("--set", f'prior.normals="{scene}/normal_gt"', "--iters", "5"),
+                     "prior_medium": ("--set", f'prior.normals="{scene}/normal_medium"', "--iters", "5"),
+                     "prior_coarse": ("--set", f'prior.normals="{scene}/normal_coarse"', "--iters", "5"),
+                     "prior_patchmatch": ("--set", 'prior.normals="patchmatch"', "--iters", "5"),
                      "full": ("--iters", "5"),  # prior_default, init_dense, views_small
                      "init_sparse": ("--init", "colmap", "--iters", "5"),
                      "init_random": ("--init", "random", "--iters", "5"),
@@ -73,6 +78,45 @@ def test_other_suites_and_method_overrides(tmp_path):
         build_plan(tmp_path, "small", ["sharp_planar"], [0], methods=["tau9"])
     with pytest.raises(ValueError, match="no_such_scene"):
         build_plan(tmp_path, "small", ["no_such_scene"], [0])
+
+
+# Each method's run_scene flags when methods were flag strings: the reference of the test below.
+FLAG_METHODS = {
+    "rgb": ("--no-normal-loss", "--no-opacity-decay", "--no-dp", "--no-ds"),
+    "normal": ("--no-opacity-decay", "--no-dp", "--no-ds"), "decay": ("--no-dp", "--no-ds"), "dp": ("--no-ds",),
+    "ds": ("--no-dp",), "full": (), "pgsr": ("--no-dp", "--pgsr-multiview"),
+    **{f"tau{v}": ("--set", f"confidence.tau={v}") for v in (0.3, 0.5, 0.7, 0.8)},
+    **{f"t{v}": ("--set", f"propagation.iterations={v}") for v in (0, 4, 20)},
+    **{f"prior_{p}": ("--normals", f"{{scene}}/normal_{p}") for p in ("gt", "medium", "coarse")},
+    "prior_patchmatch": ("--normals", "patchmatch"),
+    "init_sparse": ("--init", "colmap"), "init_random": ("--init", "random"),
+    "init_gt": ("--init", "{scene}/points_gt.ply"),
+    "pd0.01": ("--set", "densify.percent_dense=0.01"), "source_drawn": ("--set", "neighbours.count=2"),
+    "anchors_reaverage": ("--set", "propagation.anchors=reaverage"),
+    "views_large": ("--views", "23,24,33"),
+}
+
+
+def test_every_method_keeps_the_settings_hash_of_its_flag_command(tmp_path):
+    """Runs finished when methods were flag strings are still recognised: every method's command (of
+    every axis, and of the TNT suite) records the settings hash of the flag command it replaced."""
+    from dpgs_ti.benchmark.tnt import TNT_INIT, TNT_TSDF_PRESET, build_tnt_plan
+    from dpgs_ti.config import TSDF_PRESETS
+
+    tsdf = tuple(arg for key, value in TSDF_PRESETS[TNT_TSDF_PRESET].items()
+                 for arg in ("--set", f"tsdf.{key}={json.dumps(value)}"))
+    tnt = {f"{base}_{n}v": (*FLAG_METHODS[base], "--n-views", str(n), "--init", TNT_INIT, *tsdf)
+           for base in ("full", "rgb") for n in (5, 10, 20)}
+    runs = build_plan(tmp_path, "small", ["sharp_planar"], [0], ["all"]).runs + build_tnt_plan(tmp_path, "small").runs
+    assert sorted(r.method for r in runs) == sorted({**FLAG_METHODS, **tnt})
+    hashes = set()
+    for run in runs:
+        scene = run.command[3]
+        flags = tuple(f.replace("{scene}", scene) for f in {**FLAG_METHODS, **tnt}[run.method])
+        new = runner.command_settings_hash(run.command)
+        assert new is not None and new == runner.command_settings_hash((*run.command[:11], *flags)), run.method
+        hashes.add(new)
+    assert len(hashes) == len(runs)  # and every method changes the settings
 
 
 def test_set_option_reaches_the_config_and_names_unknown_keys(capsys):
@@ -96,7 +140,7 @@ def test_normals_patchmatch_forces_the_patchmatch_prior(tmp_path):
     assert choose_normal_prior(PriorChoiceConfig(), tmp_path) == "scene"
     # ... which prior_patchmatch overrides
     assert choose_normal_prior(PriorChoiceConfig(normals=PATCHMATCH_PRIOR), tmp_path) == "patchmatch"
-    assert METHODS["prior_patchmatch"].flags == ("--normals", PATCHMATCH_PRIOR)
+    assert METHODS["prior_patchmatch"].overrides == {"prior.normals": PATCHMATCH_PRIOR}
     assert training_downscale(400, 200) == 2 and training_downscale(64, 200) == 1  # small on 400x300 / tiny scenes
 
 

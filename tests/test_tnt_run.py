@@ -121,7 +121,7 @@ def test_tnt_suite_plan_and_report(tmp_path, tnt_scene):
     plan = build_tnt_plan(tmp_path, "small")
     assert [r.method for r in plan.runs] == ["full_5v", "rgb_5v", "full_10v", "rgb_10v", "full_20v", "rgb_20v"]
     command = plan.runs[1].command
-    assert command[command.index("--n-views") + 1] == "5" and "--no-dp" in command and "--init" in command
+    assert command[command.index("--n-views") + 1] == "5" and "loss.use_dp=false" in command and "--init" in command
     assert "tsdf.voxel_size=0.004" in command
     assert plan.scenes[0].generate[-4:] == ("--width", "800", "--height", "600")
     with pytest.raises(ValueError, match="DTU-layout"):

@@ -186,7 +186,7 @@ def ablation_table(results: Results, axis, methods) -> list:
     rows = []
     for m in methods:
         marks = m.components()
-        extra = "PGSR C_geo + NCC losses" if "--pgsr-multiview" in m.flags else ""
+        extra = "PGSR C_geo + NCC losses" if m.applies("--pgsr-multiview") else ""
         ref = axis.reference.get(m.name)
         rows.append([_name(m)] + [CHECK if marks[n] else "" for n in names] + [extra] +
                     [_mean_cell(results.mean_over_scenes(m.name), len(results.plan.seeds)),
@@ -276,8 +276,7 @@ def write_report(plan: Plan, outcomes: dict, plots: bool = True, error_maps: dic
     out = Path(plan.out)
     out.mkdir(parents=True, exist_ok=True)
     payload = {"preset": plan.preset, "scenes": [s.name for s in plan.scenes], "seeds": plan.seeds,
-               "methods": {m.name: {"label": m.label, "flags": list(m.flags), "same_as": m.same_as}
-                           for m in plan.methods},
+               "methods": {m.name: m.document() for m in plan.methods},
                "protocols": _protocols(results), "runs": results.records, "summary": results.summary(),
                "error_maps": error_maps or {}, "wall_s": wall_s, "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
     _atomic_write(out / "results.json", json.dumps(payload, indent=2, default=str))

@@ -41,22 +41,21 @@ TNT_INIT = "auto"
 REPORT_MD, REPORT_JSON = "tnt_results.md", "tnt_results.json"
 
 
-def tnt_flags() -> tuple:
-    """The run_scene flags every TNT run shares: the initialisation and the TSDF preset's values."""
-    tsdf = tuple(arg for key, value in TSDF_PRESETS[TNT_TSDF_PRESET].items()
-                 for arg in ("--set", f"tsdf.{key}={json.dumps(value)}"))
-    return ("--init", TNT_INIT, *tsdf)
+def tnt_overrides() -> dict:
+    """The overrides every TNT run shares: the TSDF preset's values."""
+    return {f"tsdf.{key}": value for key, value in TSDF_PRESETS[TNT_TSDF_PRESET].items()}
 
 
 def tnt_method(base: str, views: int) -> Method:
-    """The method ``base`` (a METHODS name) trained on ``views`` uniformly sampled views."""
+    """The method ``base`` (a METHODS name) trained on ``views`` uniformly sampled views, initialised
+    with TNT_INIT, meshed with the TSDF preset TNT_TSDF_PRESET."""
     if base not in TNT_BASES:
         raise ValueError(f"unknown TNT method {base!r} (known: {', '.join(TNT_BASES)})")
     if views < 2:
         raise ValueError(f"a TNT run needs at least 2 views, got {views}")
     method = METHODS[base]
-    return Method(f"{base}_{views}v", f"{method.label}, {views} views",
-                  (*method.flags, "--n-views", str(views), *tnt_flags()))
+    return Method(f"{base}_{views}v", f"{method.label}, {views} views", {**method.overrides, **tnt_overrides()},
+                  init=TNT_INIT, n_views=views)
 
 
 def tnt_scene_source(spec: str, out: Path) -> SceneSource:
@@ -217,7 +216,7 @@ def write_tnt_report(plan: Plan, outcomes: dict, wall_s: float | None = None) ->
     out.mkdir(parents=True, exist_ok=True)
     payload = {"preset": plan.preset, "scenes": [s.name for s in plan.scenes], "seeds": plan.seeds,
                "tsdf_preset": TNT_TSDF_PRESET, "init": TNT_INIT,
-               "methods": {m.name: {"label": m.label, "flags": list(m.flags)} for m in plan.methods},
+               "methods": {m.name: m.document() for m in plan.methods},
                "paper_f1": {str(k): v for k, v in PAPER_TNT_F1.items()}, "runs": records, "wall_s": wall_s,
                "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
     _atomic_write(out / REPORT_JSON, json.dumps(payload, indent=2, default=str))
