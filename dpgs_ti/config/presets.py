@@ -23,9 +23,9 @@ from dpgs_ti.config.tsdf import TSDFConfig
 #   Gaussians that no training view can see are pruned (DensifyConfig.prune_unseen);
 # * a Gaussian budget of half the training pixels (DensifyConfig.gaussians_per_pixel): the dense
 #   initialisation is thinned to one point per 2x2 pixels of surface (init.dense_voxel_px), and
-#   densification may double that, no more. At 400x300 the cap is 60,000: the built-in scene
-#   (15-17K Gaussians) never reaches it; on 800x600 scene folders densification otherwise grows to
-#   125-250K Gaussians (README, "The initial cloud and the Gaussian budget", for the measurements).
+#   densification may double that, no more. At 400x300 the cap is 60,000; without it the built-in
+#   scene grew to 123-131K Gaussians and 800x600 scene folders to 125-250K (README, "The initial
+#   cloud and the Gaussian budget", for the measurements).
 SHORT_RUN = {"densify_end": 0.5, "decay_end": 0.5, "position_lr_iterations": 10_000, "gaussians_per_pixel": 0.5}
 
 
