@@ -38,6 +38,7 @@ class PointInitConfig:
     # The dense (PatchMatch) cloud is averaged on a voxel grid whose edge is this many training pixels
     # at the cloud's median depth (scenes.init_points.thin_to_training_pixels; 0 = keep every point).
     # A fusion holds ~1 point per consistent pixel per view (125K at 400x300, 3 views, 1.4-1.7 s/it);
-    # one point per 2x2 pixels of surface, however many views saw it, is about the density of the
-    # demo's sparse SIFT cloud (15-17K) and leaves the rest to densification [issue 15].
+    # one point per 2x2 pixels of surface, however many views saw it (13-14K points on the 800x600
+    # synthetic scenes at quick), leaves the rest to densification within the Gaussian budget
+    # (DensifyConfig.gaussians_per_pixel; README, "The initial cloud and the Gaussian budget").
     dense_voxel_px: float = 2.0
