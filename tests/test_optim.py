@@ -131,7 +131,7 @@ def test_every_schedule_setting_is_declared_iteration_valued():
 # what the short-run policy (config.SHORT_RUN) sets beyond the scaled schedules
 SHORT_RUN_KEYS = {"densify.until_iter", "densify.opacity_decay_until_iter", "optim.position_lr_init",
                   "optim.position_lr_final", "loss.geometry.dp_min_alpha", "loss.geometry.pgsr_min_alpha",
-                  "densify.prune_unseen", "pixel_rule.rule"}
+                  "densify.prune_unseen", "densify.gaussians_per_pixel", "pixel_rule.rule"}
 
 
 def test_quick_preset_is_the_paper_schedule_scaled_by_one_fifth():
@@ -158,7 +158,7 @@ def test_quick_preset_is_the_paper_schedule_scaled_by_one_fifth():
 
 def test_short_run_policy_of_the_reduced_presets():
     """quick and small: densification and opacity decay end at half the run, the position lr keeps
-    the 10K schedule's total travel, the resolution rule and the named deviations are on."""
+    the 10K schedule's total travel, the resolution rule, the named deviations and the Gaussian budget are on."""
     from dpgs_ti.config import resolve
 
     paper = resolve("paper")
@@ -168,9 +168,9 @@ def test_short_run_policy_of_the_reduced_presets():
         cfg = resolve(name)
         assert (cfg.densify.until_iter, cfg.densify.opacity_decay_until_iter) == (n // 2, n // 2)
         assert travel(cfg) == pytest.approx(travel(paper), rel=5e-3)  # sums of n vs 10000 steps
-        assert cfg.pixel_rule.rule == "focal" and cfg.densify.prune_unseen
+        assert cfg.pixel_rule.rule == "focal" and cfg.densify.prune_unseen and cfg.densify.gaussians_per_pixel == 0.5
         assert cfg.loss.geometry.dp_min_alpha == cfg.loss.geometry.pgsr_min_alpha == 0.5
-    assert paper.pixel_rule.rule == "none" and not paper.densify.prune_unseen
+    assert paper.pixel_rule.rule == "none" and not paper.densify.prune_unseen and paper.densify.gaussians_per_pixel == 0
     assert (paper.densify.until_iter, paper.densify.opacity_decay_until_iter) == (10000, 10000)
 
 
