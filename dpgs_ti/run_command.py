@@ -8,7 +8,9 @@ each run by its command line and must know the settings hash that command record
 import argparse
 from typing import NamedTuple
 
-from dpgs_ti.config import NORMAL_MODEL_PRESETS, PRESETS, STAGE_SECTIONS
+from dpgs_ti.config import (NORMAL_MODEL_PRESETS, PRESETS, STAGE_SECTIONS, changed_run, dotted_overrides, resolve_run,
+                            run_config_from_file)
+from dpgs_ti.config import parse_setting as parse_config_setting
 from scenes.cli import parse_views
 
 DEFAULT_PRESET = "quick"
@@ -37,10 +39,8 @@ ABLATIONS = {
 
 def parse_setting(text):
     """"KEY=VALUE" -> (KEY, VALUE) (dpgs_ti.config.parse_setting), as an argparse type."""
-    from dpgs_ti.config import parse_setting as parse
-
     try:
-        return parse(text)
+        return parse_config_setting(text)
     except ValueError as err:
         raise argparse.ArgumentTypeError(str(err)) from None
 
@@ -101,8 +101,7 @@ def parse_run(argv=None, description=None):
                               dest="ablations", help=meaning.help)
     args = p.parse_args(argv)
 
-    from dpgs_ti.config import changed_run, dotted_overrides, resolve_run, run_config_from_file
-    from dpgs_ti.pipeline import RunOptions
+    from dpgs_ti.pipeline import RunOptions  # here, not at the top: --help should not wait for Taichi
 
     overrides = {}
     if args.iters is not None:
