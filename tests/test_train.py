@@ -166,6 +166,7 @@ def trainer(tiny_scene):
 
 
 HALF = 10  # iterations before and after the SIGTERM
+WARM_ITERATIONS = 20  # steps before a test that needs the views to agree
 
 
 def test_run_stopped_by_sigterm_resumes_to_the_same_gaussians(trainer, tmp_path, monkeypatch):
@@ -264,6 +265,11 @@ def test_ablation_switches_remove_their_loss_term(trainer, switch, term):
 
 def test_pgsr_switch_adds_the_geo_and_ncc_terms(trainer):
     """The benchmark's PGSR-style baseline: L_dp off, PGSR's L_geo and L_ncc on (off by default)."""
+    # two views agree on depth only once the Gaussians fit them a little: 60 px (2.0 %) pass L_geo's
+    # test at the first step, 117-447 px from iteration 17 on; under pytest -n this test may be the
+    # shared trainer's first
+    while trainer.iteration < WARM_ITERATIONS:
+        trainer.step()
     full = trainer.cfg
     assert not any(trainer.active_terms(10**6)[k] for k in ("geo", "ncc"))
     try:
