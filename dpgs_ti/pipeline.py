@@ -30,6 +30,7 @@ from tqdm import tqdm
 
 from dpgs_ti import arch, preflight
 from dpgs_ti.config import PriorChoiceConfig, RunConfig, TrainConfig, as_dict, run_config_document
+from dpgs_ti.eta import EtaForecast, EtaSchedule
 from dpgs_ti.evaluation import tnt
 from dpgs_ti.evaluation.dtu import evaluate_dtu
 from dpgs_ti.evaluation.views import choose_heldout_views, heldout_metrics
@@ -357,6 +358,17 @@ def _save(trainer, path: Path, settings: dict | None):
 STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)  # Ctrl-C, and a scheduler's or timeout's stop
 
 
+class _ForecastBar(tqdm):
+    """tqdm with dpgs_ti.eta's forecast in place of its own remaining time (``eta``: the text)."""
+
+    BAR_FORMAT = "{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{eta}, {rate_fmt}{postfix}]"
+    eta = "?"
+
+    @property
+    def format_dict(self):
+        return {**super().format_dict, "eta": self.eta}
+
+
 def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress: bool, settings: dict | None = None):
     """Run the remaining iterations; checkpoint on schedule, at the end, and on Ctrl-C or SIGTERM
     (then raise Interrupted). ``settings`` (provenance.run_settings) go into the checkpoint, so that
@@ -368,6 +380,7 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
 
     previous = {signum: signal.signal(signum, on_stop) for signum in STOP_SIGNALS}
     bar = None  # made after the first iteration, so that its rate and ETA leave out the compilation
+    forecast = EtaForecast(EtaSchedule.of(trainer.cfg, trainer.cameras))
     latest_psnr = {}  # view -> PSNR of its latest iteration: the bar shows their mean, not one view's
     active = {name for name, on in trainer.active_terms(trainer.iteration + 1).items() if on}
     if trainer.iteration < cfg.iterations:
@@ -378,17 +391,17 @@ def train_with_checkpoints(trainer, cfg: TrainConfig, checkpoint: Path, progress
             if now - active:
                 (bar.write if bar else _log)(f"iteration {trainer.iteration + 1}: {', '.join(sorted(now - active))} "
                                              f"on (the first use compiles its kernels)")
+            compiling = bool(now - active)
             active = now
             record = trainer.step()
             losses = record.losses
             if bar is None:
-                _log(f"first iteration in {record.seconds:.1f} s")
-                if trainer.iteration < cfg.densify.until_iter:
-                    _log(f"the bar's ETA is a lower bound until densification ends at iteration "
-                         f"{cfg.densify.until_iter}: each densification adds Gaussians and slows the iterations")
-                bar = tqdm(total=cfg.iterations, initial=trainer.iteration, disable=not progress, unit="it",
-                           dynamic_ncols=True, file=sys.stderr)
+                _log(f"first iteration in {record.seconds:.1f} s; {forecast.schedule.describe(trainer.iteration)}")
+                bar = _ForecastBar(total=cfg.iterations, initial=trainer.iteration, disable=not progress, unit="it",
+                                   dynamic_ncols=True, file=sys.stderr, bar_format=_ForecastBar.BAR_FORMAT)
             else:
+                forecast.add(record.iteration, record.seconds, record.gaussians, compiling=compiling)
+                bar.eta = forecast.text()
                 bar.update(1)
             latest_psnr[record.view] = losses["psnr"]
             terms = " ".join(f"{name} {value:.3g}" for name, value in losses.items() if name not in ("total", "psnr"))

@@ -117,6 +117,22 @@ def test_held_out_views_and_the_report(finished_run):
     assert (out / "error_map.png").stat().st_size > 0
 
 
+def test_bench_eta_replays_the_run(finished_run):
+    """tools/bench_eta.py on a finished run: a forecast at each of its points, the last iteration's
+    time accounted for (nothing is left after it)."""
+    import subprocess
+    import sys
+
+    out, _ = finished_run
+    done = subprocess.run([sys.executable, "tools/bench_eta.py", str(out), "--json"], capture_output=True, text=True,
+                          cwd=Path(__file__).parent.parent, check=True)
+    (result,) = json.loads(done.stdout.strip().splitlines()[-1])["runs"]
+    assert result["iterations"] == ITERATIONS and set(result["points"]) >= {"10 %", "25 %", "50 %", "75 %"}
+    for name, row in result["points"].items():
+        assert row["actual_s"] > 0 and np.isfinite(row["forecast_ratio"]) and row["forecast_ratio"] > 0, (name, row)
+        assert not row["lower_bound"]  # quick's budget bounds the count
+
+
 def test_a_scene_with_fewer_maps_has_the_same_maps(tiny_scene, tmp_path):
     """map_views writes depth and normal maps of those views only, identical to the full scene's."""
     from scenes.synthetic import make_scene
