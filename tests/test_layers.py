@@ -36,7 +36,7 @@ LAYERS = (
     ("mesh", ("dpgs_ti.mesh",)),
     ("evaluation", ("dpgs_ti.evaluation", "dpgs_ti.evaluation.culling", "dpgs_ti.evaluation.dtu",
                     "dpgs_ti.evaluation.tnt", "dpgs_ti.evaluation.views")),
-    ("run", ("dpgs_ti.pipeline", "dpgs_ti.preflight", "dpgs_ti.provenance", "dpgs_ti.remesh", "dpgs_ti.report",
+    ("run", ("dpgs_ti.pipeline", "dpgs_ti.eta", "dpgs_ti.preflight", "dpgs_ti.provenance", "dpgs_ti.remesh", "dpgs_ti.report",
              "dpgs_ti.error_map", "dpgs_ti.run_command", "dpgs_ti.run_folder")),
     ("benchmark", ("dpgs_ti.benchmark", "dpgs_ti.benchmark.plots", "dpgs_ti.benchmark.report",
                    "dpgs_ti.benchmark.runner", "dpgs_ti.benchmark.suites", "dpgs_ti.benchmark.tnt")),
