@@ -18,6 +18,7 @@ import ctypes
 import ctypes.util
 import io
 import os
+import warnings
 from dataclasses import dataclass
 
 import taichi as ti
@@ -185,5 +186,12 @@ def init(arch: str | None = None, dtype: str | None = None, debug: bool = False)
 
 
 def settings() -> Settings:
-    """The settings in force, starting Taichi with the defaults if nothing started it yet."""
-    return _settings if _settings is not None else init()
+    """The settings in force. Where nothing started Taichi yet (a library caller that skipped
+    ``init``), it starts with the defaults and a warning says so and which they are: the entry points
+    and the tests call ``init`` first, so a hidden start is a caller's omission made visible."""
+    if _settings is not None:
+        return _settings
+    started = init()
+    warnings.warn(f"dpgs_ti.arch.init() was not called: Taichi started with the defaults ({started.describe()}); "
+                  f"call arch.init(arch=..., dtype=...) first to choose", RuntimeWarning, stacklevel=2)
+    return started

@@ -22,3 +22,18 @@ def test_auto_without_cuda_starts_the_cpu_quietly_and_says_why():
     assert done.stderr == ""  # no "libcuda.so lib not found", no "falling back to CPU"
     lines = done.stdout.splitlines()
     assert len(lines) == 1 and lines[0].startswith("Taichi ") and " on cpu (arch=auto: no CUDA driver" in lines[0]
+
+
+def test_a_start_without_init_warns_and_names_the_defaults():
+    """arch.settings() before arch.init(): Taichi starts with the defaults, and says so (never silently)."""
+    code = ("import warnings; from dpgs_ti import arch\n"
+            "with warnings.catch_warnings(record=True) as caught:\n"
+            "    warnings.simplefilter('always'); first = arch.settings(); again = arch.settings()\n"
+            "print(len(caught), first.dtype, again is first); print(caught[0].message)")
+    env = dict(os.environ, ENABLE_TAICHI_HEADER_PRINT="false", PYTHONPATH=str(ROOT), DPGS_ARCH="cpu")
+    env.pop("DPGS_DTYPE", None)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    counts, message = done.stdout.splitlines()[:2]
+    assert counts == "1 f32 True"  # one warning, at the hidden start only
+    assert "arch.init() was not called" in message and "on cpu" in message
