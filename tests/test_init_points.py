@@ -59,6 +59,13 @@ def test_colmap_points_lie_on_the_plane_with_its_colours(plane, plane_colmap):
     assert np.median(colour_error) < 0.06
 
 
+def test_colmap_points_are_the_same_every_time(plane, plane_colmap):
+    """The default run starts from this cloud: a second triangulation gives it again, to the bit."""
+    again = colmap_points(plane)
+    assert len(again) == len(plane_colmap)
+    assert np.array_equal(again.xyz, plane_colmap.xyz) and np.array_equal(again.rgb, plane_colmap.rgb)
+
+
 def test_two_view_tracks_matter_with_three_views(plane, plane_colmap):
     strict = colmap_points(plane, config=dataclasses.replace(ColmapInitConfig(), ignore_two_view_tracks=True))
     assert strict.stats["two_view_tracks"] == 0

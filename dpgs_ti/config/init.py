@@ -11,7 +11,10 @@ class ColmapInitConfig:
     """pycolmap known-pose triangulation (scenes/init_points.py), calls as in [data §2.2]."""
 
     max_num_features: int = 8192  # SIFT features per image [data §2.2]
-    num_threads: int = 2  # CPU threads for SIFT extraction and matching [data §2.2]
+    # CPU threads for SIFT extraction and matching ([data §2.2] uses 2). One: in two threads the default
+    # scene's cloud came out with 349 or 350 points from run to run (set_random_seed does not fix it), in
+    # one it is the same every time, and 3 views take 0.5-0.6 s either way (measured 2026-12-20).
+    num_threads: int = 1
     # Keep two-view tracks: with 3 views about 70% of the points are lost otherwise [data §2.2].
     ignore_two_view_tracks: bool = False
     # init="auto" falls back (loudly) to random points when COLMAP gives fewer points (our choice).
