@@ -12,13 +12,20 @@ from dpgs_ti.arch import cuda_driver_present
 ROOT = Path(__file__).resolve().parents[1]
 
 
-@pytest.mark.skipif(cuda_driver_present(), reason="this machine has a CUDA driver: auto may start CUDA")
-def test_auto_without_cuda_starts_the_cpu_quietly_and_says_why():
-    code = "from dpgs_ti import arch; print(arch.init(arch='auto').describe())"
+def run_python(code: str, **env_vars) -> subprocess.CompletedProcess:
+    """``code`` in a fresh interpreter on this checkout, without the caller's DPGS_ARCH / DPGS_DTYPE."""
     env = dict(os.environ, ENABLE_TAICHI_HEADER_PRINT="false", PYTHONPATH=str(ROOT))
     env.pop("DPGS_ARCH", None)
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    env.pop("DPGS_DTYPE", None)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env={**env, **env_vars},
+                          timeout=120)
     assert done.returncode == 0, done.stderr
+    return done
+
+
+@pytest.mark.skipif(cuda_driver_present(), reason="this machine has a CUDA driver: auto may start CUDA")
+def test_auto_without_cuda_starts_the_cpu_quietly_and_says_why():
+    done = run_python("from dpgs_ti import arch; print(arch.init(arch='auto').describe())")
     assert done.stderr == ""  # no "libcuda.so lib not found", no "falling back to CPU"
     lines = done.stdout.splitlines()
     assert len(lines) == 1 and lines[0].startswith("Taichi ") and " on cpu (arch=auto: no CUDA driver" in lines[0]
@@ -30,10 +37,7 @@ def test_a_start_without_init_warns_and_names_the_defaults():
             "with warnings.catch_warnings(record=True) as caught:\n"
             "    warnings.simplefilter('always'); first = arch.settings(); again = arch.settings()\n"
             "print(len(caught), first.dtype, again is first); print(caught[0].message)")
-    env = dict(os.environ, ENABLE_TAICHI_HEADER_PRINT="false", PYTHONPATH=str(ROOT), DPGS_ARCH="cpu")
-    env.pop("DPGS_DTYPE", None)
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
-    assert done.returncode == 0, done.stderr
+    done = run_python(code, DPGS_ARCH="cpu")
     counts, message = done.stdout.splitlines()[:2]
     assert counts == "1 f32 True"  # one warning, at the hidden start only
     assert "arch.init() was not called" in message and "on cpu" in message
