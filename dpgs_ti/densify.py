@@ -152,6 +152,15 @@ def _mean_gradients(stats: dict):
     return grads, abs_grads
 
 
+def _largest(rows: np.ndarray, scores: np.ndarray, room: int) -> np.ndarray:
+    """``rows`` (ascending) cut to the ``room`` (at least 0) of highest ``scores``, ties to the lower row,
+    still ascending."""
+    room = max(int(room), 0)
+    if len(rows) <= room:
+        return rows
+    return np.sort(rows[np.argsort(-scores[rows], kind="stable")[:room]])
+
+
 def _split_selection(grads, abs_grads, max_scale, max_radius, n_total, cfg: DensifyConfig, extent: float):
     """PGSR densify_and_split's selection over the Gaussians after cloning (clones have zero
     statistics): (split mask, how many of them only the AbsGS criterion selected)."""
@@ -188,7 +197,9 @@ def densify_and_prune(store, cfg: DensifyConfig, extent: float, rng: np.random.G
     n_before = store.count
 
     clone = (grads >= cfg.grad_threshold) & (max_scale <= cfg.percent_dense * extent)
-    clone_rows = np.flatnonzero(clone)
+    # PGSR caps only the split; the Gaussian budget (max_gaussians) caps the clones too, or a burst of
+    # clones overruns it (seen at `small`: 15 000 -> 25 584 in seven steps)
+    clone_rows = _largest(np.flatnonzero(clone), grads, cfg.max_gaussians - n_before)
     clone_mean = _sample_in_gaussians(params, clone_rows, rng)
 
     # The split decision sees the clones with zero statistics, as PGSR pads its arrays.

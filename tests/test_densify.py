@@ -131,6 +131,18 @@ def test_total_cap_limits_the_split_by_quantile():
     assert (result["split"], result["abs_split"], store.count) == (1, 0, 11)
 
 
+def test_total_cap_limits_the_clones_to_the_largest_gradients():
+    # 5 clone candidates (grads 3..7e-4) but room for 2 more Gaussians: the two largest are cloned,
+    # none is split, and the store ends at the budget
+    grads = (5e-4, 3e-4, 7e-4, 4e-4, 6e-4)
+    rows = [(SMALL, 0.5, g, 0.0, 5, 1) for g in grads] + [(SMALL, 0.5, 0.0, 0.0, 0, 0)] * 5
+    store = build_store(rows)
+    before = store.get_params()
+    result = densify_and_prune(store, DensifyConfig(max_gaussians=12), EXTENT, np.random.default_rng(0), 600)
+    assert (result["cloned"], result["split"], store.count) == (2, 0, 12)
+    np.testing.assert_array_equal(store.get_params()["sh"][10:], before["sh"][[2, 4]])  # 7e-4 and 6e-4
+
+
 def test_size_pruning_when_enabled():
     rows = [(LARGE, 0.5, 0.0, 0.0, 25, 1),  # screen radius above 20 px
             (np.log(0.2), 0.5, 0.0, 0.0, 5, 1),  # world size above 0.1 * extent

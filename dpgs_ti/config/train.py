@@ -170,7 +170,7 @@ class DensifyConfig:
     percent_dense: float = 0.001  # small/large boundary = 0.001 * extent on the max scale [method §2.8]
     abs_split_min_radius_px: float = 20.0  # AbsGS split needs max_radius2d > 20 px [method §2.8]
     max_abs_split_points: int = 50_000  # AbsGS split cap per step, enforced by quantile [method §2.8]
-    max_gaussians: int = 6_000_000  # total cap on the splits (PGSR max_all_points; clones go on) [method §2.8]
+    max_gaussians: int = 6_000_000  # total cap, clones too (PGSR max_all_points caps splits only) [method §2.8]
     # A budget per training pixel (our rule, off = PGSR): with the resolution rule the cap becomes
     # min(max_gaussians, budget x W x H of the training frame) (resolution.py); the reduced presets
     # set it (SHORT_RUN["gaussians_per_pixel"]). 0 = no budget.
