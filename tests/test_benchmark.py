@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dpgs_ti.benchmark import report, runner
+from dpgs_ti.benchmark import criteria, report, runner
 from dpgs_ti.benchmark.suites import METHODS, build_plan, methods_of
-from dpgs_ti.cli import benchmark, run_scene
+from dpgs_ti.cli import benchmark, ladder_criteria, run_scene
 from dpgs_ti.config import PAPER_ABLATION_CD, dotted_overrides, resolve
 from dpgs_ti.error_map import error_map
 
@@ -257,6 +257,10 @@ def test_report_numbers_equal_numpy_on_fabricated_runs(tmp_path):
     assert re.search(rf"\| `dp` \| ✓ \| ✓ \| ✓ \|  \|  \| {dp_mean:.3f} ± [0-9.]+ \(2 of 3 seeds\) \| "
                      rf"{PAPER_ABLATION_CD['dp']:.2f} \|", md)
     assert re.search(r"\| `pgsr` \| ✓ \| ✓ \|  \| ✓ \| PGSR", md)
+    # under it, the ladder's criteria on the same runs (criteria.py; checked in its own test)
+    full_mean = np.mean([np.mean([truth[(s, "full", seed)][2] for s in scenes]) for seed in seeds])
+    assert saved["criteria"]["goal"]["value_mm"] == pytest.approx(full_mean, abs=1e-12)
+    assert "### Does each component earn its place?" in md and f"| {full_mean:.3f} mm | 0, 1, 2 |" in md
     # the tau sweep shows tau0.6 with the full method's numbers
     full_cells = " | ".join(f"{np.mean(overall(s, 'full')):.3f} ± {np.std(overall(s, 'full'), ddof=1):.3f}"
                             for s in scenes)
@@ -277,6 +281,52 @@ def test_report_numbers_equal_numpy_on_fabricated_runs(tmp_path):
     logged = []
     assert report.write_error_maps(report.Results(plan, outcomes), log=logged.append) == {}
     assert len(logged) == 2 and all("no error map" in line for line in logged)  # no mesh, no scene: logged
+
+
+def test_ladder_criteria_pair_the_seeds_and_pool_the_spread(tmp_path, capsys):
+    scenes = ["a", "b"]
+    # overall CD per (method, seed): [scene a, scene b]; seed 1 only for normal, full and pgsr, and
+    # pgsr's seed 1 lacks scene b (left out of every pgsr comparison)
+    cd = {("rgb", 0): [2.0, 2.4], ("normal", 0): [1.0, 1.2], ("normal", 1): [1.1, 1.5], ("decay", 0): [1.6, 1.4],
+          ("dp", 0): [0.8, 0.9], ("full", 0): [0.85, 0.95], ("full", 1): [0.9, 1.2], ("pgsr", 0): [1.5, 1.7],
+          ("pgsr", 1): [1.0]}
+    records = [{"scene": s, "method": m, "seed": seed, "status": "finished", "overall": v}
+               for (m, seed), values in cd.items() for s, v in zip(scenes, values)]
+    records.append({"scene": "a", "method": "dp", "seed": 1, "status": "failed"})
+    got = criteria.ladder_criteria(records, scenes)
+    mean = {k: np.mean(v) for k, v in cd.items() if len(v) == 2}  # 1.1, 1.3 for normal; 0.9, 1.05 for full
+    # two methods with two complete seeds: sd^2 = (x0 - x1)^2 / 2 each, pooled with one dof each
+    variances = [(mean[m, 0] - mean[m, 1]) ** 2 / 2 for m in ("normal", "full")]
+    sd = np.sqrt(np.mean(variances))
+    assert got["pooled_seed_sd"] == pytest.approx(sd, abs=1e-12) and got["pooled_from"] == ["full", "normal"]
+    full = (mean["full", 0] + mean["full", 1]) / 2
+    assert got["goal"]["value_mm"] == pytest.approx(full) and got["goal"]["met"] is True  # 0.975 <= 1.0
+    margins = {m["against"]: m for m in got["margins"]}
+    normal = (mean["normal", 0] + mean["normal", 1]) / 2
+    assert margins["normal"]["reduction"] == pytest.approx(1 - full / normal) and margins["normal"]["met"] is True
+    assert margins["pgsr"]["seeds"] == [0]  # paired on seed 0: 0.9 against 1.6
+    assert margins["pgsr"]["reduction"] == pytest.approx(1 - mean["full", 0] / mean["pgsr", 0])
+    steps = {s["rung"]: s for s in got["steps"]}
+    assert steps["decay"]["seeds"] == [0]  # paired with normal's seed 0: 1.1 -> 1.5
+    assert steps["decay"]["change_mm"] == pytest.approx(mean["decay", 0] - mean["normal", 0])
+    assert steps["decay"]["met"] is False  # +0.4 mm against a spread of about 0.11
+    assert steps["dp"]["met"] is True and steps["full"]["met"] is True  # full: +0.05 < sd
+    assert steps["full"]["change_mm"] == pytest.approx(mean["full", 0] - mean["dp", 0])
+    # without repeated seeds the steps are not measurable, never met
+    single = criteria.ladder_criteria([r for r in records if r["seed"] == 0], scenes)
+    assert single["pooled_seed_sd"] is None and all(s["met"] is None for s in single["steps"])
+    lines = "\n".join(criteria.criteria_markdown(got))
+    assert "| `decay` no worse than `normal`" in lines and "**not met**" in lines
+    assert f"{100 * (1 - full / normal):.1f} % below" in lines
+    # the command reads a results.json and names a file that is not one
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps({"scenes": scenes, "runs": records}))
+    assert ladder_criteria.main([str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["pooled_seed_sd"] == pytest.approx(sd)
+    (tmp_path / "other.json").write_text("{}")
+    with pytest.raises(SystemExit) as stop:
+        ladder_criteria.main([str(tmp_path / "other.json")])
+    assert stop.value.code == 2 and "other.json" in capsys.readouterr().err
 
 
 # -- a real tiny suite on a local two-worker Dask cluster -----------------------------------------

@@ -5,6 +5,7 @@ Tables (all DTU Chamfer numbers in mm, computed by the DTU evaluator after the r
     last column is the mean over scenes;
   * the ablation ladder in the shape of the paper's Table 4 (check marks, mean CD over scenes +- std
     over seeds, the paper's numbers as a labelled reference column);
+  * whether each component earns its place (the ladder's goals, criteria.py), under the ladder;
   * efficiency (the paper's Table 3 shape): training time, it/s, peak memory, Gaussians;
   * one table per other axis (tau, propagation iterations, priors, initialisation, view sets);
   * failed runs with the end of their logs.
@@ -22,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dpgs_ti.benchmark.criteria import RUNGS, criteria_markdown, ladder_criteria
 from dpgs_ti.benchmark.suites import FULL, METHODS, SUITES, Plan, axes_of
 from dpgs_ti.config import PAPER_EFFICIENCY
 from dpgs_ti.run_folder import RunFolder
@@ -206,6 +208,11 @@ def efficiency_table(results: Results, methods) -> list:
                    "Gaussians"], rows)
 
 
+def criteria_of(results: Results) -> dict:
+    """The ladder's criteria (criteria.py) on the plan's finished runs."""
+    return ladder_criteria(results.records, [s.name for s in results.plan.scenes])
+
+
 def _protocols(results: Results) -> list:
     return sorted({r["protocol"] for r in results.records if r.get("protocol")})
 
@@ -241,6 +248,7 @@ def markdown(results: Results, error_maps: dict | None = None, wall_s: float | N
         if axis.name == "ladder":
             lines += [f"## {axis.title}", "", "Mean CD over scenes ± std over seeds.", ""]
             lines += ablation_table(results, axis, methods)
+            lines += ["### Does each component earn its place?", ""] + criteria_markdown(criteria_of(results))
         else:
             lines += [f"## {axis.title}", ""] + chamfer_table(results, methods, axis.reference, axis.reference_label)
     lines += ["## Efficiency (the paper's Table 3 shape)", "",
@@ -278,6 +286,7 @@ def write_report(plan: Plan, outcomes: dict, plots: bool = True, error_maps: dic
     payload = {"preset": plan.preset, "scenes": [s.name for s in plan.scenes], "seeds": plan.seeds,
                "methods": {m.name: m.document() for m in plan.methods},
                "protocols": _protocols(results), "runs": results.records, "summary": results.summary(),
+               "criteria": criteria_of(results) if any(results.has_runs(m) for m in RUNGS) else None,
                "error_maps": error_maps or {}, "wall_s": wall_s, "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
     _atomic_write(out / "results.json", json.dumps(payload, indent=2, default=str))
     _atomic_write(out / "results.md", markdown(results, error_maps, wall_s))
