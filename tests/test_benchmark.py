@@ -283,6 +283,39 @@ def test_report_numbers_equal_numpy_on_fabricated_runs(tmp_path):
     assert len(logged) == 2 and all("no error map" in line for line in logged)  # no mesh, no scene: logged
 
 
+def test_report_only_names_the_commits_and_reports_stale_runs_only_when_asked(tmp_path, capsys):
+    scene = tmp_path / "scenes" / "textured_object"
+    scene.mkdir(parents=True)
+    plan = build_plan(tmp_path, "small", ["textured_object"], [0], methods=["rgb", "full"])
+    for run, settings_hash in ((plan.run_for("textured_object", "full", 0), None), (plan.runs[0], "other settings")):
+        run.folder.mkdir(parents=True)
+        metrics = {**fake_metrics(scene, 1.5, 1.0, 2.0), "provenance": {
+            "settings_hash": settings_hash or runner.command_settings_hash(run.command),
+            "git": {"commit": "0123456789abcdef", "dirty": False}}}
+        (run.folder / "metrics.json").write_text(json.dumps(metrics))
+    stale = plan.run_for("textured_object", "rgb", 0)
+    assert stale is plan.runs[0] and runner.run_state(stale.folder, stale.command) == "stale"
+    assert runner.read_outcome(stale.folder, stale.command)["status"] == "stale"
+    accepted = runner.read_outcome(stale.folder, stale.command, accept_stale=True)
+    assert accepted["status"] == "finished" and accepted["stale"] is True
+    argv = ["--out", str(tmp_path), "--preset", "small", "--scenes", "textured_object", "--methods", "rgb,full",
+            "--seeds", "0", "--report-only"]
+    assert benchmark.main(argv) == 0
+    md = (tmp_path / "results.md").read_text()
+    assert "Runs: 1 finished" in md and "Trained at commit 0123456 (1 runs)." in md and "other settings" not in md
+    assert benchmark.main(argv + ["--accept-stale"]) == 0
+    md = (tmp_path / "results.md").read_text()
+    assert "Runs: 2 finished" in md and "Trained at commit 0123456 (2 runs)." in md
+    assert "1 of them carry settings other than this code's commands" in md
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert [(r["method"], r["stale"], r["commit"]) for r in saved["runs"]] == [
+        ("rgb", True, "0123456789abcdef"), ("full", False, "0123456789abcdef")]
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        benchmark.main(argv[:-1] + ["--accept-stale"])  # a suite never skips a run of other settings
+    assert "--accept-stale only with --report-only" in capsys.readouterr().err
+
+
 def test_ladder_criteria_pair_the_seeds_and_pool_the_spread(tmp_path, capsys):
     scenes = ["a", "b"]
     # overall CD per (method, seed): [scene a, scene b]; seed 1 only for normal, full and pgsr, and

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -57,6 +58,8 @@ def run_record(run, outcome: dict, out) -> dict:
             "normal_prior": m.get("normal_prior"), "init": (m.get("init") or {}).get("method"),
             "views": m.get("views"), "arch": m.get("arch"), "dtype": m.get("dtype"),
             "resolution": cfg.get("resolution"), "configured_iterations": cfg.get("iterations"),
+            "commit": ((m.get("provenance") or {}).get("git") or {}).get("commit"),
+            "stale": bool(outcome.get("stale")),
         })
     elif outcome["status"] == "failed":
         error = outcome.get("error") or {}
@@ -223,6 +226,19 @@ def _presets(results: Results) -> str:
     return "; ".join(f"{it} iterations at {w}x{h}, arch {arch}, {dtype}" for (w, h), it, arch, dtype in seen) or "—"
 
 
+def _provenance(results: Results) -> list:
+    """Lines naming the commits the finished runs were trained at and the runs of other settings."""
+    finished = [r for r in results.records if r["status"] == "finished"]
+    commits = Counter((r.get("commit") or "unknown")[:7] for r in finished)
+    lines = ["Trained at commit " + ", ".join(f"{c} ({n} runs)" for c, n in sorted(commits.items())) + "."] \
+        if finished else []
+    stale = [r for r in finished if r.get("stale")]
+    if stale:
+        lines.append(f"{len(stale)} of them carry settings other than this code's commands (reported with "
+                     "`--accept-stale`: older code or other defaults; `--dry-run` lists them as stale).")
+    return lines
+
+
 def markdown(results: Results, error_maps: dict | None = None, wall_s: float | None = None) -> str:
     plan = results.plan
     total_s = sum(r.get("run_s") or 0.0 for r in results.records)
@@ -232,7 +248,7 @@ def markdown(results: Results, error_maps: dict | None = None, wall_s: float | N
              f"Runs: {results.count('finished')} finished, {results.count('failed')} failed, "
              f"{results.count('pending')} not run yet, of {len(results.records)}. Sum of the finished runs' "
              f"stage times {total_s / 3600:.2f} h" + (f"; this invocation's wall time {wall_s / 3600:.2f} h." if wall_s
-                                                else "."), "",
+                                                else "."), *_provenance(results), "",
              f"DTU Chamfer distances in mm (DTUeval-python procedure) after culling with the protocol(s) "
              f"{', '.join(f'`{p}`' for p in _protocols(results)) or '—'} (dpgs_ti/evaluation/culling.py); cells are "
              f"mean ± sample standard deviation over seeds (a number without ± is one seed). The paper's "

@@ -91,11 +91,13 @@ def run_state(folder: Path, command=None) -> str:
     return "failed" if run.error.exists() else "pending"
 
 
-def read_outcome(folder: Path, command=None) -> dict:
-    """What a run folder holds now: {"status", "metrics" | "error"}."""
+def read_outcome(folder: Path, command=None, accept_stale: bool = False) -> dict:
+    """What a run folder holds now: {"status", "metrics" | "error"}. ``accept_stale``: a metrics.json
+    of other settings than ``command``'s counts as finished, marked {"stale": True} (a report of
+    runs that older code or other defaults trained; never for deciding what to run)."""
     state, run = run_state(folder, command), RunFolder(folder)
-    if state == "finished":
-        return {"status": state, "metrics": json.loads(run.metrics.read_text())}
+    if state == "finished" or (state == "stale" and accept_stale):
+        return {"status": "finished", "metrics": json.loads(run.metrics.read_text()), "stale": state == "stale"}
     if state == "failed":
         return {"status": state, "error": json.loads(run.error.read_text())}
     return {"status": state}

@@ -82,6 +82,9 @@ def main(argv=None):
     p.add_argument("--scheduler", help="Dask scheduler address (default: a LocalCluster of --workers processes)")
     p.add_argument("--dry-run", action="store_true", help="print the plan (every run and its command) and stop")
     p.add_argument("--report-only", action="store_true", help="rebuild results.* and plots/ from the finished runs")
+    p.add_argument("--accept-stale", action="store_true",
+                   help="with --report-only: report runs whose metrics.json carries other settings than this "
+                        "code's commands (older code, other defaults), each marked with the commit it was trained at")
     p.add_argument("--json", action="store_true", help="print the plan (--dry-run) or the summary as JSON")
     args = p.parse_args(argv)
 
@@ -93,6 +96,8 @@ def main(argv=None):
     def log(text):
         print(text, file=sys.stderr, flush=True)
 
+    if args.accept_stale and not args.report_only:
+        p.error("--accept-stale only with --report-only (a suite never skips a run of other settings)")
     suites = args.suite or (["all"] if args.report_only else ["ladder"])
     tnt = TNT_SUITE in suites
     if tnt and len(suites) > 1:
@@ -134,7 +139,7 @@ def main(argv=None):
 
     start = time.perf_counter()
     if args.report_only:
-        outcomes = {r.key: read_outcome(r.folder, r.command) for r in plan.runs}
+        outcomes = {r.key: read_outcome(r.folder, r.command, accept_stale=args.accept_stale) for r in plan.runs}
     else:
         try:
             engine = make_engine(args.engine, args.workers, args.scheduler, gpu=arch in ("cuda", "vulkan"))
