@@ -302,7 +302,8 @@ def test_report_only_names_the_commits_and_reports_stale_runs_only_when_asked(tm
             "--seeds", "0", "--report-only"]
     assert benchmark.main(argv) == 0
     md = (tmp_path / "results.md").read_text()
-    assert "Runs: 1 finished" in md and "Trained at commit 0123456 (1 runs)." in md and "other settings" not in md
+    assert "Runs: 1 finished, 0 failed, 0 not run yet, 1 of other settings (stale" in md
+    assert "Trained at commit 0123456 (1 runs)." in md and "carry settings other" not in md
     assert benchmark.main(argv + ["--accept-stale"]) == 0
     md = (tmp_path / "results.md").read_text()
     assert "Runs: 2 finished" in md and "Trained at commit 0123456 (2 runs)." in md

@@ -226,6 +226,14 @@ def _presets(results: Results) -> str:
     return "; ".join(f"{it} iterations at {w}x{h}, arch {arch}, {dtype}" for (w, h), it, arch, dtype in seen) or "—"
 
 
+def _run_counts(results: Results) -> str:
+    """'3 finished, 0 failed, 1 not run yet[, 2 of other settings (stale ...)], of 6'."""
+    stale = results.count("stale")
+    other = f", {stale} of other settings (stale: rerun, or see --accept-stale)" if stale else ""
+    return (f"{results.count('finished')} finished, {results.count('failed')} failed, {results.count('pending')} "
+            f"not run yet{other}, of {len(results.records)}")
+
+
 def _provenance(results: Results) -> list:
     """Lines naming the commits the finished runs were trained at and the runs of other settings."""
     finished = [r for r in results.records if r["status"] == "finished"]
@@ -245,8 +253,7 @@ def markdown(results: Results, error_maps: dict | None = None, wall_s: float | N
     lines = [f"# Benchmark results ({time.strftime('%Y-%m-%d %H:%M')})", "",
              f"Preset `{plan.preset}` ({_presets(results)}); scenes {', '.join(s.name for s in plan.scenes)}; "
              f"seeds {', '.join(map(str, plan.seeds))}.",
-             f"Runs: {results.count('finished')} finished, {results.count('failed')} failed, "
-             f"{results.count('pending')} not run yet, of {len(results.records)}. Sum of the finished runs' "
+             f"Runs: {_run_counts(results)}. Sum of the finished runs' "
              f"stage times {total_s / 3600:.2f} h" + (f"; this invocation's wall time {wall_s / 3600:.2f} h." if wall_s
                                                 else "."), *_provenance(results), "",
              f"DTU Chamfer distances in mm (DTUeval-python procedure) after culling with the protocol(s) "
