@@ -20,6 +20,7 @@ import json
 import os
 import time
 from collections import Counter
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -106,6 +107,11 @@ class Results:
         """Stats of ``key`` over every finished run of the method (all scenes and seeds)."""
         canonical = METHODS[method].canonical
         return stats(r.get(key) for r in self.records if r["method"] == canonical and r["status"] == "finished")
+
+    @cached_property
+    def criteria(self) -> dict:
+        """The ladder's criteria (criteria.py) on the plan's finished runs, computed once per report."""
+        return ladder_criteria(self.records, [s.name for s in self.plan.scenes])
 
     def has_runs(self, method: str) -> bool:
         canonical = METHODS[method].canonical
@@ -211,11 +217,6 @@ def efficiency_table(results: Results, methods) -> list:
                    "Gaussians"], rows)
 
 
-def criteria_of(results: Results) -> dict:
-    """The ladder's criteria (criteria.py) on the plan's finished runs."""
-    return ladder_criteria(results.records, [s.name for s in results.plan.scenes])
-
-
 def _protocols(results: Results) -> list:
     return sorted({r["protocol"] for r in results.records if r.get("protocol")})
 
@@ -271,7 +272,7 @@ def markdown(results: Results, error_maps: dict | None = None, wall_s: float | N
         if axis.name == "ladder":
             lines += [f"## {axis.title}", "", "Mean CD over scenes ± std over seeds.", ""]
             lines += ablation_table(results, axis, methods)
-            lines += ["### Does each component earn its place?", ""] + criteria_markdown(criteria_of(results))
+            lines += ["### Does each component earn its place?", ""] + criteria_markdown(results.criteria)
         else:
             lines += [f"## {axis.title}", ""] + chamfer_table(results, methods, axis.reference, axis.reference_label)
     lines += ["## Efficiency (the paper's Table 3 shape)", "",
@@ -309,7 +310,7 @@ def write_report(plan: Plan, outcomes: dict, plots: bool = True, error_maps: dic
     payload = {"preset": plan.preset, "scenes": [s.name for s in plan.scenes], "seeds": plan.seeds,
                "methods": {m.name: m.document() for m in plan.methods},
                "protocols": _protocols(results), "runs": results.records, "summary": results.summary(),
-               "criteria": criteria_of(results) if any(results.has_runs(m) for m in RUNGS) else None,
+               "criteria": results.criteria if any(results.has_runs(m) for m in RUNGS) else None,
                "error_maps": error_maps or {}, "wall_s": wall_s, "written": time.strftime("%Y-%m-%dT%H:%M:%S")}
     _atomic_write(out / "results.json", json.dumps(payload, indent=2, default=str))
     _atomic_write(out / "results.md", markdown(results, error_maps, wall_s))

@@ -20,6 +20,7 @@ import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from dpgs_ti.benchmark.criteria import FULL
 from dpgs_ti.config import (DEFAULT_NORMAL_LEVEL, NORMAL_DEGRADE_LEVELS, PAPER_ABLATION_CD, PAPER_INIT_CD,
                             PAPER_PGSR_CD, PAPER_PRIOR_CD, PAPER_PROPAGATION_CD, PRESETS, ConfidenceConfig,
                             DensifyConfig, NeighbourConfig, PropagationConfig, SyntheticGroundTruthConfig, resolve)
@@ -32,7 +33,6 @@ from scenes.synthetic.views import normal_folder
 # run wherever dpgs_ti imports, from a checkout or an install.
 RUN_SCENE = ("python", "-m", "dpgs_ti.cli.run_scene")
 MAKE_SCENE = ("python", "-m", "dpgs_ti.cli.make_scene")
-FULL = "full"
 DEFAULT_SCENES = ("textured_object", "smooth_curves", "sharp_planar", "multi_object")
 DEFAULT_SEEDS = (0, 1)
 # Scene images per preset: the preset's own training resolution, except "small", whose 200x150
