@@ -161,6 +161,13 @@ def run_normal_model(config: RunConfig, scene, probe, folder: Path, run: RunFold
     return estimated
 
 
+def prior_files(prior: str, choice: PriorChoiceConfig) -> str | None:
+    """The normal-prior folder (relative to the scene folder, or absolute) that load_training_views
+    reads for choose_normal_prior's answer ``prior``; None when the prior is not read from files
+    ("patchmatch" and "model:..." are attached after loading)."""
+    return {"given": choice.normals, "scene": "normal"}.get(prior)
+
+
 def load_training_views(folder: Path, views, n_views, config: RunConfig, normals: str | None):
     """(scene at the training resolution (config.train.resolution) with the ``normals`` prior
     folder, read as config.normal_prior says, the same views at full size, the integer downscale
@@ -178,6 +185,24 @@ def load_training_views(folder: Path, views, n_views, config: RunConfig, normals
                        config=config.scene_load, prior_config=config.normal_prior) if (downscale > 1 or normals) \
         else probe
     return scene, probe, downscale
+
+
+def load_run_scene(run: RunFolder, with_prior: bool) -> tuple[Scene, dict, RunConfig]:
+    """(the scene as the run's training loaded it, its metrics.json, its RunConfig) of a run_scene
+    output folder: the scene folder and views of metrics.json at config.json's training
+    resolution, with the normal prior read from its files when ``with_prior`` (a run whose prior
+    came from PatchMatch or a model has no files to read: ValueError)."""
+    run.require(run.metrics)
+    metrics = json.loads(run.metrics.read_text())
+    config = run.read_config()
+    normals = None
+    if with_prior:
+        normals = prior_files(metrics.get("normal_prior"), config.prior)
+        if normals is None:
+            raise ValueError(f"{run.path}: its normal prior came from {metrics.get('normal_prior')!r}, not from "
+                             f"files (the scene's own or --normals), so it cannot be read again")
+    scene, _, _ = load_training_views(Path(metrics["scene"]), metrics["views"], None, config, normals=normals)
+    return scene, metrics, config
 
 
 @dataclass(frozen=True)
@@ -255,7 +280,7 @@ def prepare_scene(opts: RunOptions, config: RunConfig, run: RunFolder) -> Prepar
     if views is None and not colmap and opts.n_views is None:
         views = DEFAULT_VIEWS
     prior = choose_normal_prior(config.prior, folder)
-    normals = {"given": config.prior.normals, "scene": "normal"}.get(prior)
+    normals = prior_files(prior, config.prior)
     scene, probe, downscale = load_training_views(folder, views, opts.n_views, config, normals)
     if len(scene.views) < 2:
         raise ValueError(f"scene {folder}: {len(scene.views)} view(s) selected; DP-GS needs at least 2")

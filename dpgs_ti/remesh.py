@@ -14,7 +14,7 @@ from pathlib import Path
 
 from dpgs_ti.config import as_dict, override
 from dpgs_ti.io.checkpoint import load_checkpoint
-from dpgs_ti.pipeline import evaluate_mesh, extract_mesh, find_dtu_ground_truth, load_training_views
+from dpgs_ti.pipeline import evaluate_mesh, extract_mesh, find_dtu_ground_truth, load_run_scene
 from dpgs_ti.render import Renderer
 from dpgs_ti.resolution import apply_pixel_rule
 from dpgs_ti.run_folder import RunFolder
@@ -47,12 +47,10 @@ def remesh_run(out_dir, tsdf_changes: dict, dtu_gt=None, cache: dict | None = No
     Returns the updated metrics. mesh.ply and metrics.json are replaced atomically."""
     run = RunFolder(out_dir)
     run.require(run.metrics, run.checkpoint)
-    metrics = json.loads(run.metrics.read_text())
-    run_config = run.read_config()
+    scene, metrics, run_config = load_run_scene(run, with_prior=False)
     trained = run_config.train
     cfg = override(trained, {"tsdf": tsdf_changes})
     folder = Path(metrics["scene"])
-    scene, _, _ = load_training_views(folder, metrics["views"], None, run_config, normals=None)
     cameras = scene.unit_cameras()
     height, width = max(c.height for c in cameras), max(c.width for c in cameras)
 

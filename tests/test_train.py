@@ -436,3 +436,27 @@ def test_remesh_reproduces_the_run_then_changes_only_the_mesh(finished_run, tmp_
     (run / "checkpoint.npz").unlink()
     with pytest.raises(FileNotFoundError, match="checkpoint.npz"):
         remesh_run(run, {}, cache=cache)
+
+
+def test_a_run_folder_loads_the_scene_it_trained_on(finished_run, tiny_scene, tmp_path):
+    """pipeline.load_run_scene (remesh_run's and bench_train --run's reading of a run folder): the
+    views, image size and normal prior of the training, and a clear refusal of a prior that has no
+    files to read again."""
+    from dpgs_ti.pipeline import load_run_scene
+    from dpgs_ti.run_folder import RunFolder
+
+    out, metrics = finished_run
+    _, trained_on, _, _ = tiny_scene
+    scene, read_metrics, config = load_run_scene(RunFolder(out), with_prior=True)
+    assert read_metrics["views"] == metrics["views"] == [v.index for v in scene.views]
+    assert tuple(config.train.resolution) == (WIDTH, HEIGHT) == (scene.views[0].camera.width, scene.views[0].camera.height)
+    for view, reference in zip(scene.views, trained_on.views):
+        np.testing.assert_array_equal(view.image, reference.image)
+        np.testing.assert_array_equal(view.normal_prior, reference.normal_prior)
+    assert all(v.normal_prior is None for v in load_run_scene(RunFolder(out), with_prior=False)[0].views)
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    (run / "metrics.json").write_text(json.dumps({**metrics, "normal_prior": "patchmatch"}))
+    assert load_run_scene(RunFolder(run), with_prior=False)[0].views[0].normal_prior is None
+    with pytest.raises(ValueError, match="'patchmatch', not from files"):
+        load_run_scene(RunFolder(run), with_prior=True)

@@ -1,6 +1,7 @@
 """Benchmark of whole training iterations, every loss term on, split into stages.
 
     python tools/bench_train.py --preset quick|paper [--runs 20] [--gaussians N] [--json] [--arch cpu]
+    python tools/bench_train.py --run RUN_FOLDER [--runs 5] [--json]
 
 The synthetic scene ``textured_object`` (generated once at the preset's resolution under
 --scene-dir) is trained on DTU views 22, 25, 28 with its own normal prior, each iteration with one
@@ -10,6 +11,12 @@ L_ds all on; densification statistics and opacity decay on). The Gaussians are -
 views' ground-truth depth, so the load is the same on every machine and run, rather than the
 default initialisation's count, which then grows by densification. Iterations in which
 densification fired are left out of the medians and timed as their own stage.
+
+--run RUN_FOLDER times a finished (or checkpointed) run_scene run instead: its scene and views,
+its config.json (--set applies over it) and the Gaussians of its checkpoint.npz, trained ones,
+with the sizes and opacities a drawn store does not have (docs/benchmark/speed/README.md compares
+the two). The iteration counter is set as above, so every term is on; the run's normal prior must
+be files (the scene's own or --normals), as the scene is read again.
 
 Per stage (Trainer.profile_stages, a device sync around each): render (the reference view with
 gradients), render_neighbour (depth only, tape paused), confidence, propagation, edges, losses
@@ -54,6 +61,35 @@ def depth_points(scene, n: int, seed: int = 0):
     return pts[pick], cols[pick]
 
 
+def preset_scene(cfg, scene_dir: Path):
+    """textured_object at the config's resolution with its own normal prior, generated once."""
+    from scenes.load import load_scene
+    from scenes.synthetic import make_scene
+
+    width, height = cfg.resolution
+    root = scene_dir / f"{width}x{height}"
+    folder = root / "textured_object"
+    if not (folder / "scene.json").exists():
+        print(f"generating textured_object at {width}x{height} in {root}", file=sys.stderr, flush=True)
+        make_scene("textured_object", root, width=width, height=height, seed=0)
+    return load_scene(folder, views=VIEWS, normals="normal")
+
+
+def trained_run(folder, changes: dict):
+    """(scene as the run trained on it, its training config with ``changes`` over it, its
+    checkpoint path) of a run_scene output folder."""
+    from dpgs_ti.config import override
+    from dpgs_ti.pipeline import load_run_scene
+    from dpgs_ti.run_folder import RunFolder
+
+    if not Path(folder).is_dir():
+        raise FileNotFoundError(f"run folder {folder} does not exist")
+    run = RunFolder(folder)
+    run.require(run.checkpoint)
+    scene, _, config = load_run_scene(run, with_prior=True)
+    return scene, override(config.train, changes), run.checkpoint
+
+
 @contextlib.contextmanager
 def kernel_call_cpu_seconds(record: dict, at_least: float = 0.5):
     """Add to ``record`` {kernel name: CPU seconds} every Taichi kernel call that takes at least
@@ -83,6 +119,8 @@ def kernel_call_cpu_seconds(record: dict, at_least: float = 0.5):
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--preset", default="quick", help="quick | paper | small (default quick)")
+    parser.add_argument("--run", default=None, metavar="RUN_FOLDER",
+                        help="time a run_scene output folder's config and checkpointed Gaussians (not --preset)")
     parser.add_argument("--runs", type=int, default=20, help="timed iterations per phase (default 20)")
     parser.add_argument("--gaussians", type=int, default=None, help="initial Gaussians (default per preset)")
     parser.add_argument("--scene-dir", default="out/bench_train", help="where the scene is generated once")
@@ -96,6 +134,8 @@ def main():
     args = parser.parse_args()
     if args.runs < 1:
         parser.error("--runs must be at least 1")
+    if args.run and args.gaussians:
+        parser.error("--gaussians draws a store; --run uses the run's checkpoint")
 
     from dpgs_ti import arch
 
@@ -104,29 +144,33 @@ def main():
 
     from dpgs_ti.config import dotted_overrides, parse_setting, resolve
     from dpgs_ti.densify import densify_due
+    from dpgs_ti.io.checkpoint import load_checkpoint, read_meta
     from dpgs_ti.train import Trainer
-    from scenes.load import load_scene
-    from scenes.synthetic import make_scene
 
+    changes = dotted_overrides([parse_setting(t) for t in args.settings])
     try:
-        cfg = resolve(args.preset, dotted_overrides([parse_setting(t) for t in args.settings]))
-    except ValueError as err:
+        if args.run:
+            scene, cfg, checkpoint = trained_run(args.run, changes)
+            points, colours = depth_points(scene, read_meta(checkpoint)["count"])
+            n = None
+        else:
+            cfg = resolve(args.preset, changes)
+            scene = preset_scene(cfg, Path(args.scene_dir))
+            n = args.gaussians or DEFAULT_GAUSSIANS.get(args.preset, 20_000)
+            points, colours = depth_points(scene, n)
+    except (ValueError, FileNotFoundError) as err:
         parser.error(str(err))
     width, height = cfg.resolution
-    root = Path(args.scene_dir) / f"{width}x{height}"
-    folder = root / "textured_object"
-    if not (folder / "scene.json").exists():
-        print(f"generating textured_object at {width}x{height} in {root}", file=sys.stderr, flush=True)
-        make_scene("textured_object", root, width=width, height=height, seed=0)
-    scene = load_scene(folder, views=VIEWS, normals="normal")
-    n = args.gaussians or DEFAULT_GAUSSIANS.get(args.preset, 20_000)
-    points, colours = depth_points(scene, n)
+    label = f"run {args.run}" if args.run else f"preset {args.preset}"
     kernels = {}
     def measuring():
         return kernel_call_cpu_seconds(kernels) if args.kernels else contextlib.nullcontext()
 
     with measuring():
         trainer = Trainer(scene, points, colours, cfg)
+        if args.run:
+            state = load_checkpoint(checkpoint, trainer.store)
+            trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
     loss = cfg.loss
     start = max(loss.dp_from_iter, loss.ds_from_iter, loss.normal_from_iter, loss.scale_from_iter,
                 cfg.densify.from_iter, cfg.densify.opacity_decay_from_iter)
@@ -134,7 +178,7 @@ def main():
     terms = trainer.active_terms(start + 1)
     missing = [k for k in ("rgb", "scale", "normal", "dp", "ds") if not terms[k]]
     if missing:
-        sys.exit(f"error: preset {args.preset}: terms {missing} are switched off; nothing to benchmark")
+        sys.exit(f"error: {label}: terms {missing} are switched off; nothing to benchmark")
 
     def run(count):
         """Wall seconds of ``count`` iterations without densification, and of those with it."""
@@ -147,7 +191,7 @@ def main():
             (densifying if fires else plain).append(time.perf_counter() - t0)
         return plain, densifying
 
-    print(f"{args.preset}: {width}x{height}, {trainer.store.count} Gaussians, arch {settings.arch}",
+    print(f"{label}: {width}x{height}, {trainer.store.count} Gaussians, arch {settings.arch}",
           file=sys.stderr, flush=True)
     t0 = time.perf_counter()
     with measuring():
@@ -163,7 +207,8 @@ def main():
     densified += densify_runs
     iteration = statistics.median(plain)
     report = dict(
-        preset=args.preset, settings=dict(parse_setting(t) for t in args.settings), width=width, height=height,
+        preset=None if args.run else args.preset, run=args.run,
+        settings=dict(parse_setting(t) for t in args.settings), width=width, height=height,
         arch=settings.arch, dtype=settings.dtype,
         gaussians=trainer.store.count, gaussians_initial=n, runs=len(plain),
         iteration_ms=1e3 * iteration, iteration_runs_ms=[1e3 * x for x in plain],
