@@ -141,20 +141,30 @@ def _add_rgb(
 
 # Reporting kernels are separate from the differentiated ones: the adjoint of a kernel replays its
 # forward statements, so an accumulation into a field without gradient would be counted twice.
+# They sum each image row into a local first: an atomic add per pixel into an element of ``sums``
+# (Taichi makes a reduction thread-local for 0-D fields only) took 14 ms at 800x600 on the 2-core
+# CPU against 0.9 ms row by row (Taichi's kernel profiler, same run).
 @ti.kernel
 def _rgb_terms(color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32,
                ssim: ti.template(), inv_n: float, sums: ti.template()):
-    for r, c in ti.ndrange(height, width):
-        sums[0] += inv_n * ti.abs(color[0, r, c] - gt[view, r, c]).sum()
-        sums[1] += inv_n * ssim[r, c]
+    for r in range(height):
+        l1, s = 0.0, 0.0
+        for c in range(width):
+            l1 += ti.abs(color[0, r, c] - gt[view, r, c]).sum()
+            s += ssim[r, c]
+        sums[0] += inv_n * l1
+        sums[1] += inv_n * s
 
 
 @ti.kernel
 def _squared_error_sum(color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32,
                        sums: ti.template()):
-    for r, c in ti.ndrange(height, width):
-        d = ti.math.clamp(color[0, r, c], 0.0, 1.0) - gt[view, r, c]
-        sums[2] += (d * d).sum()
+    for r in range(height):
+        row = 0.0
+        for c in range(width):
+            d = ti.math.clamp(color[0, r, c], 0.0, 1.0) - gt[view, r, c]
+            row += (d * d).sum()
+        sums[2] += row
 
 
 @ti.kernel
