@@ -34,10 +34,10 @@ differentiated kernel (one top-level loop, no inner loop; it differentiates only
 stored e is > 0, where the reprojection's validity tests pass exactly as they did in ``prepare``).
 L_ncc sums the stored cost map with a Taichi-differentiated kernel, which gives dL/dcost per pixel;
 ``prepare``'s hand-written backward turns that into dL/dN and dL/dDist. By hand because the patch
-loops are the runtime-radius loops shared with the confidence map and PatchMatch
-(``geometry.patch_sums``): Taichi 1.7.4's reverse mode of a kernel around ``geometry.patch_ncc``
-fails to compile (an LLVM verifier assertion; tried), and unrolling the loops statically would mean
-a second copy of the patch code. The derivative is short: with the patch sums,
+loops are shared with the confidence map and PatchMatch (``geometry.patch_sums``), and Taichi
+1.7.4's reverse mode of a kernel around ``geometry.patch_ncc`` failed to compile when those loops
+had a runtime radius (an LLVM verifier assertion; tried; they unroll for the configured radius now,
+not tried again). The derivative is short: with the patch sums,
 cc = cross^2 / (var_r var_s + eps) and
 
     d cc / d s_k = 2 cross (r_k - mean r) / V - 2 cross^2 var_r (s_k - mean s) / V^2,
@@ -79,7 +79,7 @@ def _prepare(depth: ti.template(), normal: ti.template(), dist: ti.template(), g
              rs: ti.i32, ss: ti.i32, rv: ti.i32, sv: ti.i32,
              K_r: ti.math.mat3, K_r_inv: ti.math.mat3, K_s: ti.math.mat3, R_rs: ti.math.mat3,
              t_rs: ti.math.vec3, R_sr: ti.math.mat3, t_sr: ti.math.vec3,
-             ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32, min_z: float, radius: ti.i32,
+             ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32, min_z: float, radius: ti.template(),
              eps: float, max_error: float, error_unit: float, alpha: ti.template(), min_alpha: float,
              max_cost: float, error: ti.template(), cost: ti.template(),
              ncc_valid: ti.template(), sums: ti.template(), count: ti.template()):
@@ -134,7 +134,7 @@ def _ncc_loss(error: ti.template(), cost: ti.template(), ncc_valid: ti.template(
 def _ncc_backward(normal: ti.template(), dist: ti.template(), grey: ti.template(), rs: ti.i32, rv: ti.i32,
                   sv: ti.i32, K_r: ti.math.mat3, K_r_inv: ti.math.mat3, K_s: ti.math.mat3, R_rs: ti.math.mat3,
                   t_rs: ti.math.vec3, R_sr: ti.math.mat3, t_sr: ti.math.vec3,
-                  ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32, radius: ti.i32, eps: float,
+                  ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32, radius: ti.template(), eps: float,
                   cost: ti.template(), ncc_valid: ti.template(), sums: ti.template()):
     """dL/dcost (cost.grad) -> dL/dN, dL/dDist of slot rs at the L_ncc-valid pixels (patch sums
     from ``_prepare``). It takes the whole of ``PairArgs.cameras`` (K_r, R_sr, t_sr unused), the one

@@ -28,7 +28,7 @@ def _confidence_pass(depth: ti.template(), normal: ti.template(), dist: ti.templ
                      K_r: ti.math.mat3, K_r_inv: ti.math.mat3, K_s: ti.math.mat3, R_rs: ti.math.mat3,
                      t_rs: ti.math.vec3, R_sr: ti.math.mat3, t_sr: ti.math.vec3,
                      ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32,
-                     max_error: float, error_unit: float, min_z: float, radius: ti.i32, eps: float, first: ti.i32,
+                     max_error: float, error_unit: float, min_z: float, radius: ti.template(), eps: float, first: ti.i32,
                      c_geo: ti.template(), c_pho: ti.template(), conf: ti.template()):
     for y, x in ti.ndrange(ref_h, ref_w):
         geo = 0.0

@@ -159,7 +159,7 @@ def _warp_inside(H: tm.mat3, x, y, src_h: ti.i32, src_w: ti.i32) -> bool:
 
 @ti.func
 def patch_inside(H: tm.mat3, x: ti.i32, y: ti.i32, ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32,
-                 radius: ti.i32) -> bool:
+                 radius: ti.template()) -> bool:
     """Whether the (2 radius + 1)^2 patch around reference pixel (x, y) lies in the reference image
     and its homography warp in front of the source camera and inside the source image.
 
@@ -174,12 +174,14 @@ def patch_inside(H: tm.mat3, x: ti.i32, y: ti.i32, ref_h: ti.i32, ref_w: ti.i32,
 
 @ti.func
 def patch_sums(grey: ti.template(), rv: ti.i32, sv: ti.i32, x: ti.i32, y: ti.i32, H: tm.mat3,
-               src_h: ti.i32, src_w: ti.i32, radius: ti.i32):
+               src_h: ti.i32, src_w: ti.i32, radius: ti.template()):
     """(sum r, sum s, sum r^2, sum s^2, sum r s) over the (2 radius + 1)^2 patch around reference
     pixel (x, y) (a ``patch_inside`` patch), r = grey[rv] - grey[rv, y, x] and s = the bilinear
     sample of grey[sv] at the warped pixel minus that at the warped centre: sums of values
     relative to the patch centres, since variances are shift-invariant and in float32 raw sums
-    would cancel to noise on a flat (textureless) patch."""
+    would cancel to noise on a flat (textureless) patch. ``radius`` is a compile-time constant (a
+    ``ti.template()`` argument of every kernel that reaches here): the unrolled 7x7 loops made the
+    confidence pass 1.5x faster on the CPU (docs/benchmark/speed/README.md, session 13)."""
     centre = apply_homography(H, x, y)
     r_c = grey[rv, y, x]
     s_c = bilinear(grey, sv, tm.vec2(centre[0], centre[1]) / centre[2], src_h, src_w)
@@ -187,9 +189,9 @@ def patch_sums(grey: ti.template(), rv: ti.i32, sv: ti.i32, x: ti.i32, y: ti.i32
     step_x = tm.vec3(H[0, 0], H[1, 0], H[2, 0])  # the warp is linear in homogeneous coordinates
     step_y = tm.vec3(H[0, 1], H[1, 1], H[2, 1])
     row_start = apply_homography(H, x - radius, y - radius)
-    for dy in range(-radius, radius + 1):
+    for dy in ti.static(range(-radius, radius + 1)):
         h = row_start
-        for dx in range(-radius, radius + 1):
+        for dx in ti.static(range(-radius, radius + 1)):
             r = grey[rv, y + dy, x + dx] - r_c
             s = bilinear(grey, sv, tm.vec2(h[0], h[1]) / h[2], src_h, src_w) - s_c
             sums += ti.Vector([r, s, r * r, s * s, r * s])
@@ -200,7 +202,7 @@ def patch_sums(grey: ti.template(), rv: ti.i32, sv: ti.i32, x: ti.i32, y: ti.i32
 
 @ti.func
 def patch_ncc(grey: ti.template(), rv: ti.i32, sv: ti.i32, x: ti.i32, y: ti.i32, H: tm.mat3,
-              ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32, radius: ti.i32, eps: float):
+              ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32, radius: ti.template(), eps: float):
     """Signed NCC of the (2 radius + 1)^2 grey patch around reference pixel (x, y) (view rv)
     against its homography warp into view sv; -2 when the patch fails ``patch_inside``."""
     ncc = -2.0

@@ -118,7 +118,7 @@ class PatchMatchStereo:
 
     @ti.func
     def _plane_cost(self, rv: ti.i32, x: ti.i32, y: ti.i32, depth, n: tm.vec3, K_r_inv: tm.mat3,
-                    ref_h: ti.i32, ref_w: ti.i32, n_src: ti.i32, top_k: ti.i32, radius: ti.i32, eps: float,
+                    ref_h: ti.i32, ref_w: ti.i32, n_src: ti.i32, top_k: ti.i32, radius: ti.template(), eps: float,
                     max_cost: float, grazing_cos: float):
         """Aggregated cost of the plane (depth, n) at reference pixel (x, y)."""
         ray = pixel_ray(K_r_inv, x, y)
@@ -154,7 +154,7 @@ class PatchMatchStereo:
 
     @ti.kernel
     def _score(self, rv: ti.i32, K_r_inv: tm.mat3, ref_h: ti.i32, ref_w: ti.i32, n_src: ti.i32, top_k: ti.i32,
-               radius: ti.i32, eps: float, max_cost: float, grazing_cos: float):
+               radius: ti.template(), eps: float, max_cost: float, grazing_cos: float):
         for y, x in ti.ndrange(ref_h, ref_w):
             self.cost[rv, y, x] = self._plane_cost(rv, x, y, self.depth[rv, y, x], self.normal[rv, y, x], K_r_inv,
                                                    ref_h, ref_w, n_src, top_k, radius, eps, max_cost, grazing_cos)
@@ -162,7 +162,7 @@ class PatchMatchStereo:
     @ti.kernel
     def _sweep(self, rv: ti.i32, colour: ti.i32, K_r_inv: tm.mat3, ref_h: ti.i32, ref_w: ti.i32, near: float,
                far: float, salt: ti.u32, scale: float, far_offset: ti.i32, n_src: ti.i32, top_k: ti.i32,
-               radius: ti.i32, eps: float, max_cost: float, grazing_cos: float):
+               radius: ti.template(), eps: float, max_cost: float, grazing_cos: float):
         for y, x in ti.ndrange(ref_h, ref_w):
             if (x + y) % 2 == colour:
                 ray = pixel_ray(K_r_inv, x, y)
