@@ -143,7 +143,7 @@ def _add_rgb(
 # forward statements, so an accumulation into a field without gradient would be counted twice.
 # They sum each image row into a local first: an atomic add per pixel into an element of ``sums``
 # (Taichi makes a reduction thread-local for 0-D fields only) took 14 ms at 800x600 on the 2-core
-# CPU against 0.9 ms row by row (Taichi's kernel profiler, same run).
+# CPU against 0.9 ms row by row (Taichi's kernel profiler, one process after the other).
 @ti.kernel
 def _rgb_terms(color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32,
                ssim: ti.template(), inv_n: float, sums: ti.template()):
