@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from dpgs_ti.io.checkpoint import load_checkpoint, save_checkpoint
+from dpgs_ti.io.checkpoint import load_checkpoint, read_centres, save_checkpoint
 from dpgs_ti.io.ply import property_names, read_gaussians_ply, to_world, write_gaussians_ply
 from dpgs_ti.optim import Adam
 from dpgs_ti.config import OptimConfig
@@ -126,6 +126,7 @@ def test_checkpoint_round_trip(tmp_path):
     resumed.load_state_dict(loaded["optimizer"])
     assert (resumed.step_count, resumed.extent) == (321, 1.7)
     assert loaded["extra"] == {"losses": [0.5, 0.25]}
+    np.testing.assert_array_equal(read_centres(path), state[("param", "mean")][:n])
 
 
 def test_checkpoint_writes_atomically_and_rejects_bad_files(tmp_path):

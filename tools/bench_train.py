@@ -144,14 +144,16 @@ def main():
 
     from dpgs_ti.config import dotted_overrides, parse_setting, resolve
     from dpgs_ti.densify import densify_due
-    from dpgs_ti.io.checkpoint import load_checkpoint, read_meta
+    from dpgs_ti.io.checkpoint import load_checkpoint, read_centres
     from dpgs_ti.train import Trainer
 
     changes = dotted_overrides([parse_setting(t) for t in args.settings])
     try:
         if args.run:
             scene, cfg, checkpoint = trained_run(args.run, changes)
-            points, colours = depth_points(scene, read_meta(checkpoint)["count"])
+            # the store is replaced by the checkpoint; its own centres size the Trainer's buffers
+            points = scene.to_world(read_centres(checkpoint))
+            colours = np.full_like(points, 0.5)
             n = None
         else:
             cfg = resolve(args.preset, changes)

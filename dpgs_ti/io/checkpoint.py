@@ -78,6 +78,17 @@ def read_meta(path) -> dict:
     return _read(path, with_arrays=False)[0]
 
 
+def read_centres(path) -> np.ndarray:
+    """The checkpoint's Gaussian centres (count, 3), in the training (unit-sphere) frame, read
+    without the other arrays, e.g. to build a Trainer of the right size before ``load_checkpoint``."""
+    count = read_meta(path)["count"]
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return data["param/mean"][:count]
+    except (OSError, KeyError, ValueError) as error:
+        raise ValueError(f"{path}: not a readable dpgs-ti checkpoint ({error})") from None
+
+
 def load_checkpoint(path, store) -> dict:
     """Restore ``store`` from ``path``; returns {"iteration", "rng" (a numpy Generator in the saved
     state, or None), "optimizer" (the saved state dict, or None), "extra"}."""
