@@ -14,30 +14,22 @@ from dpgs_ti.render.blend_rows import backward_bands, fast_exp_func
 from dpgs_ti.testing.reference_render import render_ref
 from tests.test_render_forward import assert_matches_reference, odd_camera, random_gaussians, render
 
-LANES = 16
-
 
 @ti.kernel
-def exp_scalar_and_lanes(x: ti.types.ndarray(), scalar: ti.types.ndarray(), lanes: ti.types.ndarray()):
+def exp_of(x: ti.types.ndarray(), out: ti.types.ndarray()):
     fast_exp = ti.static(fast_exp_func())
-    for i in range(x.shape[0] // LANES):
-        v = ti.Vector([x[i * LANES + j] for j in ti.static(range(LANES))])
-        e = fast_exp(v)
-        for j in ti.static(range(LANES)):
-            lanes[i * LANES + j] = e[j]
-            scalar[i * LANES + j] = fast_exp(x[i * LANES + j])
+    for i in range(x.shape[0]):
+        out[i] = fast_exp(x[i])
 
 
 def test_fast_exp_is_accurate_on_the_blend_range():
     x = np.concatenate([np.linspace(-16.0, 0.0, 100_000), -np.log(np.arange(1, 257)), [0.0, -1e-12, -0.5 * np.log(2)]])
-    x = np.concatenate([x, np.zeros(-len(x) % LANES)])
-    scalar, lanes = np.empty_like(x), np.empty_like(x)
-    exp_scalar_and_lanes(x, scalar, lanes)
-    np.testing.assert_array_equal(scalar, lanes)
-    assert np.max(np.abs(scalar / np.exp(x) - 1.0)) < 4e-9
+    out = np.empty_like(x)
+    exp_of(x, out)
+    assert np.max(np.abs(out / np.exp(x) - 1.0)) < 4e-9
     # below the clamp the result is e^-16, never a wrapped exponent
-    out = np.empty(LANES)
-    exp_scalar_and_lanes(np.full(LANES, -1e4), out, np.empty(LANES))
+    out = np.empty(4)
+    exp_of(np.full(4, -1e4), out)
     np.testing.assert_allclose(out, np.exp(-16.0), rtol=4e-9)
 
 

@@ -1,11 +1,14 @@
-"""CPU-tuned blend: each tile row of 16 pixels is one vector of lanes.
+"""CPU-tuned blend: each tile row of 16 pixels is a vector of lanes.
 
 Same semantics as blend.py (cut-offs, the pair that would push T below 1e-4 is not blended, the
 alpha clamp and its gradient mask), organised for the CPU [renderer §2.10, §6.2]:
 
-* one task per tile (``block_dim=1``), its 16 rows in turn; a row keeps the state of its 16 pixels
-  in ``ti.static``-unrolled vectors, updated branch-free with ``ti.select``, so that LLVM emits
-  SIMD code;
+* one task per tile row (forward) or band of rows (backward), the row's Gaussians in turn; a row
+  keeps the state of its 16 pixels in local vectors, and for each Gaussian loops over its lanes
+  branch-free (``ti.select``) with a real, not unrolled, loop, which LLVM's loop vectoriser packs
+  into 8-wide float32 code. Unrolled with ``ti.static`` the lanes were left to LLVM's SLP
+  vectoriser, which packed the forward but left the backward scalar: it paired the channels of a
+  lane's dot product instead of the lanes (docs/benchmark/speed/README.md, session 14);
 * the exponential is an inline polynomial (``fast_exp``): ``ti.exp`` is a scalar libm call that
   blocks vectorisation;
 * a row skips a Gaussian whose ellipse {alpha >= 1/255} misses the row's 16 pixels (``row_reached``),
@@ -52,7 +55,7 @@ GRAD_SIZE = 15
 
 @functools.cache
 def fast_exp_func():
-    """A ti.func e^x for x <= 0 (scalar or vector), exact to 2.5e-9 relative for x >= -16.
+    """A ti.func e^x for x <= 0, exact to 2.5e-9 relative for x >= -16.
 
     Inputs below -16 are clamped there: the blend only needs e^x for x >= ln(1/255)."""
     real = arch.settings().real
@@ -61,20 +64,14 @@ def fast_exp_func():
     @ti.func
     def exp2_int(n):
         """2^n for an integer-valued float n in the normal range, by writing the exponent bits."""
-        out = n
-        if ti.static(isinstance(n, ti.Matrix)):
-            for lane in ti.static(range(n.n)):
-                out[lane] = ti.bit_cast((ti.cast(n[lane], int_type) + bias) << mantissa_bits, real)
-        else:
-            out = ti.bit_cast((ti.cast(n, int_type) + bias) << mantissa_bits, real)
-        return out
+        return ti.bit_cast((ti.cast(n, int_type) + bias) << mantissa_bits, real)
 
     @ti.func
     def fast_exp(x):
         x = ti.max(x, -16.0)
         n = ti.floor(x * LOG2E + 0.5)
         r = x - n * LN2_HI - n * LN2_LO
-        p = r * 0.0 + EXP_COEFFS[6]
+        p = EXP_COEFFS[6]
         for i in ti.static(range(5, -1, -1)):
             p = p * r + EXP_COEFFS[i]
         return p * exp2_int(n)
@@ -123,7 +120,7 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
 
     @ti.func
     def lane_alpha(rec, dx, dy):
-        """(alpha, G, keep) of a row's lanes at offsets dx (vector), dy; keep: the pair passes the
+        """(alpha, G, keep) of a pixel at offsets dx, dy from the Gaussian; keep: the pair passes the
         3DGS cut-offs (power <= 0, power >= ln(1/255), alpha >= 1/255)."""
         power = -0.5 * (rec[R_A] * dx * dx + rec[R_C] * dy * dy) - rec[R_B] * dx * dy
         G = fast_exp(ti.min(power, 0.0))
@@ -173,7 +170,6 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
             x0 = (tid % tiles_x) * tile
             y0 = (tid // tiles_x) * tile
             start, end = ranges[slot, tid][0], ranges[slot, tid][1]
-            lane_x = ti.Vector([ti.cast(x0 + lane, float) for lane in lanes])
             in_image = ti.Vector([ti.select(x0 + lane < width, 1, 0) for lane in lanes])
             py = y0 + row
             if py < height:
@@ -187,21 +183,27 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
                     rec = records[slot, ids[slot, k]]
                     dy = rec[R_MY] - py
                     if row_reached(rec, dy, x0):
-                        alpha, G, keep = lane_alpha(rec, rec[R_MX] - lane_x, dy)
-                        keep = keep & (live != 0)
-                        next_T = T * (1.0 - alpha)
-                        stop = keep & (next_T < cfg.transmittance_min)
-                        blend = keep & (next_T >= cfg.transmittance_min)
-                        w = ti.select(blend, alpha * T, 0.0)
-                        if ti.static(color):
-                            col += ti.Vector([rec[R_COL], rec[R_COL + 1], rec[R_COL + 2]]).outer_product(w)
-                        if ti.static(geometry):
-                            nrm += ti.Vector([rec[R_NRM], rec[R_NRM + 1], rec[R_NRM + 2]]).outer_product(w)
-                            dst += w * rec[R_DST]
-                        T = ti.select(blend, next_T, T)
-                        walked = ti.select(stop, k, walked)
-                        live = ti.select(stop, 0, live)
-                        if live.sum() == 0:
+                        n_live = 0
+                        for lane in range(tile):  # a loop for LLVM's loop vectoriser (module docstring)
+                            alpha, G, keep = lane_alpha(rec, rec[R_MX] - (x0 + lane), dy)
+                            keep = keep & (live[lane] != 0)
+                            T_l = T[lane]
+                            next_T = T_l * (1.0 - alpha)
+                            stop = keep & (next_T < cfg.transmittance_min)
+                            blend = keep & (next_T >= cfg.transmittance_min)
+                            w = ti.select(blend, alpha * T_l, 0.0)
+                            for ch in ti.static(range(3)):
+                                if ti.static(color):
+                                    col[ch, lane] += rec[R_COL + ch] * w
+                                if ti.static(geometry):
+                                    nrm[ch, lane] += rec[R_NRM + ch] * w
+                            if ti.static(geometry):
+                                dst[lane] += w * rec[R_DST]
+                            T[lane] = ti.select(blend, next_T, T_l)
+                            walked[lane] = ti.select(stop, k, walked[lane])
+                            live[lane] = ti.select(stop, 0, live[lane])
+                            n_live += live[lane]
+                        if n_live == 0:
                             break
                 for lane in ti.static(range(tile)):
                     if x0 + lane < width:
@@ -250,7 +252,6 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
             start, end = ranges[slot, tid][0], ranges[slot, tid][1]
             for k in range(start, end):
                 sums[band, k] = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
-            lane_x = ti.Vector([ti.cast(x0 + lane, float) for lane in lanes])
             for band_row in range(band_rows):
                 py = y0 + band * band_rows + band_row
                 if py < height:
@@ -282,49 +283,62 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
                         rec = records[slot, ids[slot, k]]
                         dy = rec[R_MY] - py
                         if row_reached(rec, dy, x0):
-                            dx = rec[R_MX] - lane_x
-                            alpha, G, keep = lane_alpha(rec, dx, dy)
-                            keep = keep & (k < walked)
-                            # the row test is conservative: no work where no lane passes the cut-offs
-                            if ti.select(keep, 1, 0).sum() > 0:
-                                w = ti.select(keep, alpha * T, 0.0)
-                                q = g_col.transpose() @ ti.Vector([rec[R_COL], rec[R_COL + 1], rec[R_COL + 2]])
+                            a, b, c, opa = rec[R_A], rec[R_B], rec[R_C], rec[R_OPA]
+                            # the pair's sums over the row's lanes
+                            sum_dp, sum_dp_dx, sum_dp_dx2, abs_x, abs_y, s_dst = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+                            s_col = ti.Vector([0.0, 0.0, 0.0])
+                            s_nrm = ti.Vector([0.0, 0.0, 0.0])
+                            for lane in range(tile):  # a loop for LLVM's loop vectoriser (module docstring)
+                                dx = rec[R_MX] - (x0 + lane)
+                                alpha, G, keep = lane_alpha(rec, dx, dy)
+                                keep = keep & (k < walked[lane])
+                                T_l = T[lane]
+                                w = ti.select(keep, alpha * T_l, 0.0)
+                                q = 0.0
+                                for ch in ti.static(range(3)):
+                                    q += g_col[ch, lane] * rec[R_COL + ch]
+                                    if ti.static(geometry):
+                                        q += g_nrm[ch, lane] * rec[R_NRM + ch]
                                 if ti.static(geometry):
-                                    q += g_nrm.transpose() @ ti.Vector([rec[R_NRM], rec[R_NRM + 1], rec[R_NRM + 2]])
-                                    q += g_dst * rec[R_DST]
-                                F += w * q
-                                d_alpha = T * q - (S - F) / (1.0 - alpha)
-                                T = ti.select(keep, T * (1.0 - alpha), T)
-                                opa_G = rec[R_OPA] * G
+                                    q += g_dst[lane] * rec[R_DST]
+                                F_l = F[lane] + w * q
+                                F[lane] = F_l
+                                d_alpha = T_l * q - (S[lane] - F_l) / (1.0 - alpha)
+                                T[lane] = ti.select(keep, T_l * (1.0 - alpha), T_l)
+                                opa_G = opa * G
                                 has_grad = keep
                                 if ti.static(cfg.mask_clamp_gradient):
                                     has_grad = keep & (opa_G <= cfg.alpha_max)
-                                d_alpha = ti.select(has_grad, d_alpha, 0.0)
-                                d_power = opa_G * d_alpha
-                                # a row's dy is shared by its lanes: every gradient of the pair's geometry
-                                # follows from three sums over the lanes, sum d_power dx^n (n = 0, 1, 2)
+                                d_power = ti.select(has_grad, opa_G * d_alpha, 0.0)
                                 d_power_dx = d_power * dx
-                                sum_dp, sum_dp_dx, sum_dp_dx2 = d_power.sum(), d_power_dx.sum(), (d_power_dx * dx).sum()
-                                a, b, c = rec[R_A], rec[R_B], rec[R_C]
-                                out = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
-                                col_sums = g_col @ w
+                                sum_dp += d_power
+                                sum_dp_dx += d_power_dx
+                                sum_dp_dx2 += d_power_dx * dx
+                                abs_x += ti.abs(a * d_power_dx + (b * dy) * d_power)
+                                abs_y += ti.abs((c * dy) * d_power + b * d_power_dx)
                                 for ch in ti.static(range(3)):
-                                    out[G_COL + ch] = col_sums[ch]
-                                # d_power = opa G d_alpha; opa >= e^-margin / 255 wherever the row test passes
-                                out[G_OPA] = sum_dp / rec[R_OPA]
-                                out[G_MEAN] = -(a * sum_dp_dx + b * dy * sum_dp)
-                                out[G_MEAN + 1] = -(c * dy * sum_dp + b * sum_dp_dx)
-                                out[G_CONIC] = -0.5 * sum_dp_dx2
-                                out[G_CONIC + 1] = -dy * sum_dp_dx
-                                out[G_CONIC + 2] = -0.5 * dy * dy * sum_dp
-                                out[G_ABS] = ti.abs(a * d_power_dx + (b * dy) * d_power).sum()
-                                out[G_ABS + 1] = ti.abs((c * dy) * d_power + b * d_power_dx).sum()
+                                    s_col[ch] += g_col[ch, lane] * w
                                 if ti.static(geometry):
-                                    nrm_sums = g_nrm @ w
                                     for ch in ti.static(range(3)):
-                                        out[G_NRM + ch] = nrm_sums[ch]
-                                    out[G_DST] = (w * g_dst).sum()
-                                sums[band, k] = sums[band, k] + out  # this task owns sums[band, start:end]
+                                        s_nrm[ch] += g_nrm[ch, lane] * w
+                                    s_dst += w * g_dst[lane]
+                            out = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
+                            for ch in ti.static(range(3)):
+                                out[G_COL + ch] = s_col[ch]
+                            # d_power = opa G d_alpha; opa >= e^-margin / 255 wherever the row test passes
+                            out[G_OPA] = sum_dp / opa
+                            out[G_MEAN] = -(a * sum_dp_dx + b * dy * sum_dp)
+                            out[G_MEAN + 1] = -(c * dy * sum_dp + b * sum_dp_dx)
+                            out[G_CONIC] = -0.5 * sum_dp_dx2
+                            out[G_CONIC + 1] = -dy * sum_dp_dx
+                            out[G_CONIC + 2] = -0.5 * dy * dy * sum_dp
+                            out[G_ABS] = abs_x
+                            out[G_ABS + 1] = abs_y
+                            if ti.static(geometry):
+                                for ch in ti.static(range(3)):
+                                    out[G_NRM + ch] = s_nrm[ch]
+                                out[G_DST] = s_dst
+                            sums[band, k] = sums[band, k] + out  # this task owns sums[band, start:end]
 
     @ti.kernel
     def scatter_gradients(
