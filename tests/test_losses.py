@@ -14,7 +14,8 @@ from fields.frame import FrameBuffers, ProjectedBuffers
 from fields.gaussians import GaussianStore
 
 CFG = LossConfig()
-H, W = 12, 16  # the view; the frame buffers are larger, so cropping is exercised
+H, W = 12, 40  # the view; the frame buffers are larger, so cropping is exercised; 40 columns give the
+# SSIM row pass (segments of 16) both its edge segments and one inside the image
 
 
 # ---- numpy twins -------------------------------------------------------------------------------

@@ -39,26 +39,53 @@ def _zero3():
     return ti.Vector([0.0, 0.0, 0.0])
 
 
+# The row pass of the blur works on segments of SEGMENT columns of one row, a real loop over the
+# columns that LLVM's loop vectoriser packs, and checks its taps against the image's edges only in
+# the segments that reach one, so that the other segments' loop has no branch: 1.3-1.9x faster
+# than one pixel per thread (docs/benchmark/speed/README.md, session 14). The other three SSIM
+# kernels gained nothing or lost in the same form and keep one pixel per thread.
+SEGMENT = 16
+
+
+@ti.func
+def _blur_row_pixel(color, gt, view, r, c, width, taps: ti.template(), checked: ti.template()):
+    """Row taps of x, y, x^2, y^2, xy at (r, c); ``checked``: skip the taps outside the row."""
+    sx, sy, sxx, syy, sxy = _zero3(), _zero3(), _zero3(), _zero3(), _zero3()
+    for k in ti.static(range(taps.shape[0])):
+        cc = c + k - taps.shape[0] // 2
+        inside = True
+        if ti.static(checked):
+            inside = 0 <= cc < width  # zero padding, as conv2d(padding=size // 2)
+        if inside:
+            w = taps[k]
+            x = color[0, r, cc]
+            y = gt[view, r, cc]
+            sx += w * x
+            sy += w * y
+            sxx += w * x * x
+            syy += w * y * y
+            sxy += w * x * y
+    return sx, sy, sxx, syy, sxy
+
+
 @ti.kernel
 def _blur_rows(
     color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32, taps: ti.template(),
     bx: ti.template(), by: ti.template(), bxx: ti.template(), byy: ti.template(), bxy: ti.template(),
 ):
     """Row pass over x, y, x^2, y^2, xy (x = render of slot 0, y = ground truth of ``view``)."""
-    for r, c in ti.ndrange(height, width):
-        sx, sy, sxx, syy, sxy = _zero3(), _zero3(), _zero3(), _zero3(), _zero3()
-        for k in ti.static(range(taps.shape[0])):
-            cc = c + k - taps.shape[0] // 2
-            if 0 <= cc < width:  # zero padding, as conv2d(padding=size // 2)
-                w = taps[k]
-                x = color[0, r, cc]
-                y = gt[view, r, cc]
-                sx += w * x
-                sy += w * y
-                sxx += w * x * x
-                syy += w * y * y
-                sxy += w * x * y
-        bx[r, c], by[r, c], bxx[r, c], byy[r, c], bxy[r, c] = sx, sy, sxx, syy, sxy
+    half = taps.shape[0] // 2
+    for r, s in ti.ndrange(height, (width + SEGMENT - 1) // SEGMENT):
+        c0 = s * SEGMENT
+        c1 = ti.min(c0 + SEGMENT, width)
+        if c0 >= half and c1 + half <= width:
+            for c in range(c0, c1):
+                bx[r, c], by[r, c], bxx[r, c], byy[r, c], bxy[r, c] = _blur_row_pixel(
+                    color, gt, view, r, c, width, taps, False)
+        else:
+            for c in range(c0, c1):
+                bx[r, c], by[r, c], bxx[r, c], byy[r, c], bxy[r, c] = _blur_row_pixel(
+                    color, gt, view, r, c, width, taps, True)
 
 
 @ti.kernel
