@@ -10,6 +10,7 @@ import taichi as ti
 from dpgs_ti import arch
 from dpgs_ti.config import LossConfig
 from dpgs_ti.losses import PhotometricLoss, ScaleFlattening
+from dpgs_ti.losses.photometric import CPU_SEGMENT, _blur_rows
 from fields.frame import FrameBuffers, ProjectedBuffers
 from fields.gaussians import GaussianStore
 
@@ -102,6 +103,23 @@ def test_ssim_term_gradient_alone(setup):
     for index in [(0, 0, 0), (11, 3, 1), (4, 15, 2), (6, 6, 0)]:
         fd = central_difference(lambda a: 1.0 - ssim_numpy(a, images[0]), x, index)
         assert grad[index] == pytest.approx(fd, rel=1e-5, abs=1e-10), index
+
+
+def test_blur_row_pass_is_the_same_one_pixel_or_one_segment_per_task(setup):
+    """A GPU runs the blur's row pass one pixel per task, the CPU a segment of columns per task
+    (the SSIM checks above): both give the same sums."""
+    _, images, frames, photometric, _ = setup
+    render_into_slot0(frames, images[0])
+    height, width = images[0].shape[:2]
+    full = frames.color.to_numpy()
+    full[0, height:], full[0, :, width:] = 0.7, 0.7  # beyond the view: a tap reading there would show
+    frames.color.from_numpy(full)
+    blurred = []
+    for segment in (1, CPU_SEGMENT):
+        _blur_rows(frames.color, photometric.gt, 1, height, width, photometric.taps, *photometric.blurred, segment)
+        blurred.append(np.stack([b.to_numpy()[:height, :width] for b in photometric.blurred]))
+    assert np.abs(blurred[0]).max() > 0.1
+    np.testing.assert_allclose(blurred[0], blurred[1], rtol=1e-13, atol=1e-15)
 
 
 def test_identical_images_have_zero_loss_and_infinite_psnr(setup):

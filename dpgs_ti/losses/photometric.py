@@ -39,12 +39,13 @@ def _zero3():
     return ti.Vector([0.0, 0.0, 0.0])
 
 
-# The row pass of the blur works on segments of SEGMENT columns of one row, a real loop over the
-# columns that LLVM's loop vectoriser packs, and checks its taps against the image's edges only in
-# the segments that reach one, so that the other segments' loop has no branch: 1.3-1.9x faster
-# than one pixel per thread (docs/benchmark/speed/README.md, session 14). The other three SSIM
-# kernels gained nothing or lost in the same form and keep one pixel per thread.
-SEGMENT = 16
+# On the CPU the row pass of the blur works on segments of CPU_SEGMENT columns of one row, a real
+# loop over the columns that LLVM's loop vectoriser packs, and checks its taps against the image's
+# edges only in the segments that reach one, so that the other segments' loop has no branch:
+# 1.3-1.9x faster than one pixel per thread (docs/benchmark/speed/README.md, session 14). A GPU
+# keeps one pixel per thread (segments of 1), which neighbouring threads read coalesced. The other
+# three SSIM kernels gained nothing or lost in the segment form and keep one pixel per thread.
+CPU_SEGMENT = 16
 
 
 @ti.func
@@ -72,12 +73,14 @@ def _blur_row_pixel(color, gt, view, r, c, width, taps: ti.template(), checked: 
 def _blur_rows(
     color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32, taps: ti.template(),
     bx: ti.template(), by: ti.template(), bxx: ti.template(), byy: ti.template(), bxy: ti.template(),
+    segment: ti.template(),
 ):
-    """Row pass over x, y, x^2, y^2, xy (x = render of slot 0, y = ground truth of ``view``)."""
+    """Row pass over x, y, x^2, y^2, xy (x = render of slot 0, y = ground truth of ``view``), one
+    task per ``segment`` columns of a row."""
     half = taps.shape[0] // 2
-    for r, s in ti.ndrange(height, (width + SEGMENT - 1) // SEGMENT):
-        c0 = s * SEGMENT
-        c1 = ti.min(c0 + SEGMENT, width)
+    for r, s in ti.ndrange(height, (width + segment - 1) // segment):
+        c0 = s * segment
+        c1 = ti.min(c0 + segment, width)
         if c0 >= half and c1 + half <= width:
             for c in range(c0, c1):
                 bx[r, c], by[r, c], bxx[r, c], byy[r, c], bxy[r, c] = _blur_row_pixel(
@@ -241,9 +244,11 @@ class PhotometricLoss:
         self.gathered = image_fields(3)  # row pass of the backward gather
         self.ssim = ti.field(real, shape=(height, width), needs_grad=True)  # SSIM summed over channels
 
+        segment = CPU_SEGMENT if arch.settings().arch == "cpu" else 1
+
         @ti.ad.grad_replaced
         def ssim_map(view, height, width):
-            _blur_rows(self.frames.color, self.gt, view, height, width, self.taps, *self.blurred)
+            _blur_rows(self.frames.color, self.gt, view, height, width, self.taps, *self.blurred, segment)
             _ssim_columns(height, width, self.taps, *self.blurred, cfg.ssim_c1, cfg.ssim_c2, self.ssim,
                           *self.ssim_partials)
 
