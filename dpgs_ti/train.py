@@ -173,13 +173,15 @@ class Trainer:
 
     def clear_gradients(self):
         """Zero every gradient before an iteration's tape: Taichi's own clearing (the Tape's
-        default) for every field tree but the store's and the projections', whose capacity is
-        mostly unused (about 60 bytes of gradient per Gaussian of capacity, 2^18 by default), so
-        only their live part is zeroed."""
-        proj = self.renderer.proj
-        arch.clear_gradients_except({self.store.tree_id, proj.tree_id})
+        default) for every field tree but the store's, the projections' and the frames'. The
+        first two have mostly unused capacity (about 60 bytes of gradient per Gaussian of
+        capacity, 2^18 by default), so only their live part is zeroed; the frames' are zeroed by
+        a kernel that is faster on the CPU than Taichi's (fields.zeroing)."""
+        proj, frames = self.renderer.proj, self.frames
+        arch.clear_gradients_except({self.store.tree_id, proj.tree_id, frames.tree_id})
         self.store.clear_gradients()
         proj.clear_gradients(REF_SLOT, self.store.count)
+        frames.clear_gradients()
 
     def _add_losses(self, terms: dict, cam: Camera, view: int) -> dict:
         """Add every active term to self.loss (on the caller's tape); returns each term's value."""

@@ -11,7 +11,7 @@ import numpy as np
 import taichi as ti
 
 from dpgs_ti import arch
-from fields.zeroing import zero_slot_first
+from fields.zeroing import zero_images, zero_slot_first
 
 
 class FieldGroup:
@@ -72,6 +72,14 @@ class FrameBuffers(FieldGroup):
     def fits(self, height: int, width: int) -> bool:
         return height <= self.height and width <= self.width
 
+    def gradients(self) -> tuple:
+        """The gradient fields (dL/d colour, alpha, normal, dist, depth)."""
+        return self.color.grad, self.alpha.grad, self.normal.grad, self.dist.grad, self.depth.grad
+
+    def clear_gradients(self):
+        """Zero every slot's gradients (loss kernels accumulate into them)."""
+        zero_images(self.gradients(), self.slots, self.height, self.width)
+
     def blend_outputs(self) -> tuple:
         """The fields the blend writes, in the order of the blend kernels' parameters (color, alpha,
         normal, dist, final_T, n_walked): every call site takes them from here, so that no two can be
@@ -127,8 +135,7 @@ class ProjectedBuffers(FieldGroup):
 
     def clear_gradients(self, slot: int, n: int):
         """Zero the gradients of slot ``slot``'s first ``n`` Gaussians (the rest is never read)."""
-        for f in (self.mean2d, self.conic, self.opacity, self.color, self.normal, self.dist):
-            zero_slot_first(f.grad, slot, n)
+        zero_slot_first(tuple(f.grad for f in self.splats()), slot, n)
 
 
 class TileLists(FieldGroup):

@@ -87,8 +87,7 @@ class GaussianStore:
 
     def clear_gradients(self):
         """Zero the parameters' gradients of the live Gaussians (the rest is never read)."""
-        for f in self.params.values():
-            zero_first(f.grad, self.count)
+        zero_first(tuple(f.grad for f in self.params.values()), self.count)
 
     def footprint_parameters(self) -> tuple:
         """What the projection's footprint kernel reads, in its parameters' order (mean, quat,

@@ -239,8 +239,9 @@ def test_run_stopped_by_sigterm_resumes_to_the_same_gaussians(trainer, tmp_path,
 
 def test_clearing_only_live_gradients_matches_the_tapes_full_clearing(trainer, tmp_path, monkeypatch):
     """Trainer.clear_gradients zeroes the store's and projections' gradients of the live Gaussians
-    only: with garbage in every gradient beforehand, a step updates the Gaussians exactly as a step
-    after Taichi's own clearing of every gradient (ti.ad.clear_all_gradients) does."""
+    only, and the frames' with its own kernel: with garbage in every one of those gradients
+    beforehand, a step updates the Gaussians exactly as a step after Taichi's own clearing of every
+    gradient (ti.ad.clear_all_gradients) does."""
     import taichi as ti
 
     from dpgs_ti.io.checkpoint import load_checkpoint, save_checkpoint
@@ -251,9 +252,10 @@ def test_clearing_only_live_gradients_matches_the_tapes_full_clearing(trainer, t
     def step_from_start():
         state = load_checkpoint(start, trainer.store)
         trainer.load_state(state["iteration"], state["rng"], state["optimizer"], state["extra"])
-        for f in [*trainer.store.params.values(), *(getattr(trainer.renderer.proj, k) for k in
-                                                    ("mean2d", "conic", "opacity", "color", "normal", "dist"))]:
-            f.grad.from_numpy(np.full(f.grad.to_numpy().shape, 1e3))
+        grads = [*(f.grad for f in trainer.store.params.values()),
+                 *(f.grad for f in trainer.renderer.proj.splats()), *trainer.frames.gradients()]
+        for g in grads:
+            g.from_numpy(np.full(g.to_numpy().shape, 1e3))
         trainer.step()
         return trainer.store.get_params()
 
