@@ -12,7 +12,7 @@ PACKAGES = ("dpgs_ti", "fields", "scenes")
 OUTSIDE = ("tools", "tests")  # what no package module nor script may import
 
 LAYERS = (
-    ("core types", ("dpgs_ti", "dpgs_ti.arch", "dpgs_ti.camera", "dpgs_ti.config", "dpgs_ti.config.evaluation",
+    ("core types", ("dpgs_ti", "dpgs_ti.arch", "dpgs_ti.balance", "dpgs_ti.camera", "dpgs_ti.config", "dpgs_ti.config.evaluation",
                     "dpgs_ti.config.init", "dpgs_ti.config.mvs", "dpgs_ti.config.paper", "dpgs_ti.config.presets",
                     "dpgs_ti.config.prior", "dpgs_ti.config.raster", "dpgs_ti.config.run", "dpgs_ti.config.scene",
                     "dpgs_ti.config.settings", "dpgs_ti.config.train", "dpgs_ti.config.tsdf", "dpgs_ti.rotations",

@@ -16,6 +16,7 @@ targets computed before the differentiated pass.
 import taichi as ti
 
 from dpgs_ti import arch
+from dpgs_ti.balance import spread_count, spread_pixel
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import ConfidenceConfig
 from dpgs_ti.mvs.geometry import PairArgs, patch_ncc, plane_homography, reprojection_error
@@ -30,24 +31,26 @@ def _confidence_pass(depth: ti.template(), normal: ti.template(), dist: ti.templ
                      ref_h: ti.i32, ref_w: ti.i32, src_h: ti.i32, src_w: ti.i32,
                      max_error: float, error_unit: float, min_z: float, radius: ti.template(), eps: float, first: ti.i32,
                      c_geo: ti.template(), c_pho: ti.template(), conf: ti.template()):
-    for y, x in ti.ndrange(ref_h, ref_w):
-        geo = 0.0
-        pho = 0.0
-        # e in units of error_unit training pixels (negative: invalid, and stays negative)
-        error = reprojection_error(depth, rs, ss, x, y, K_r, K_r_inv, K_s, R_rs, t_rs, R_sr, t_sr,
-                                   src_h, src_w, min_z) / error_unit
-        if error >= 0.0 and error <= max_error:
-            geo = ti.exp(-error)
-            plane_d = dist[rs, y, x]
-            if plane_d > 0.0:
-                H = plane_homography(K_s, R_rs, t_rs, normal[rs, y, x] / plane_d, K_r_inv)
-                ncc = patch_ncc(grey, rv, sv, x, y, H, ref_h, ref_w, src_h, src_w, radius, eps)
-                pho = ti.min(ti.max(ncc, 0.0), 1.0)
-        c = geo * pho
-        if first != 0 or c > conf[y, x]:
-            conf[y, x] = c
-            c_geo[y, x] = geo
-            c_pho[y, x] = pho
+    for i in range(spread_count(ref_h) * ref_w):  # rows round-robin: the NCC runs where C_geo > 0
+        y, x = spread_pixel(i, ref_h, ref_w)
+        if y < ref_h:
+            geo = 0.0
+            pho = 0.0
+            # e in units of error_unit training pixels (negative: invalid, and stays negative)
+            error = reprojection_error(depth, rs, ss, x, y, K_r, K_r_inv, K_s, R_rs, t_rs, R_sr, t_sr,
+                                       src_h, src_w, min_z) / error_unit
+            if error >= 0.0 and error <= max_error:
+                geo = ti.exp(-error)
+                plane_d = dist[rs, y, x]
+                if plane_d > 0.0:
+                    H = plane_homography(K_s, R_rs, t_rs, normal[rs, y, x] / plane_d, K_r_inv)
+                    ncc = patch_ncc(grey, rv, sv, x, y, H, ref_h, ref_w, src_h, src_w, radius, eps)
+                    pho = ti.min(ti.max(ncc, 0.0), 1.0)
+            c = geo * pho
+            if first != 0 or c > conf[y, x]:
+                conf[y, x] = c
+                c_geo[y, x] = geo
+                c_pho[y, x] = pho
 
 
 @ti.kernel

@@ -32,6 +32,7 @@ import math
 import taichi as ti
 
 from dpgs_ti import arch
+from dpgs_ti.balance import spread, spread_count
 from dpgs_ti.config import RasterConfig
 from dpgs_ti.render.binning import cutoff_power
 
@@ -162,61 +163,64 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
     ):
         tiles_x = (width + tile - 1) // tile
         tiles_y = (height + tile - 1) // tile
-        # one task per tile row: rows are independent here, and a frame of a few hundred tiles
-        # split by tile alone was measured to keep only one of two CPU threads busy (400x300)
-        ti.loop_config(block_dim=1)
-        for cell in range(tiles_x * tiles_y * tile):
-            tid, row = cell // tile, cell % tile
-            x0 = (tid % tiles_x) * tile
-            y0 = (tid // tiles_x) * tile
-            start, end = ranges[slot, tid][0], ranges[slot, tid][1]
-            in_image = ti.Vector([ti.select(x0 + lane < width, 1, 0) for lane in lanes])
-            py = y0 + row
-            if py < height:
-                T = lane_vector(1.0)
-                col = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
-                nrm = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
-                dst = lane_vector(0.0)
-                live = in_image
-                walked = lane_vector(end)
-                for k in range(start, end):
-                    rec = records[slot, ids[slot, k]]
-                    dy = rec[R_MY] - py
-                    if row_reached(rec, dy, x0):
-                        n_live = 0
-                        for lane in range(tile):  # a loop for LLVM's loop vectoriser (module docstring)
-                            alpha, G, keep = lane_alpha(rec, rec[R_MX] - (x0 + lane), dy)
-                            keep = keep & (live[lane] != 0)
-                            T_l = T[lane]
-                            next_T = T_l * (1.0 - alpha)
-                            stop = keep & (next_T < cfg.transmittance_min)
-                            blend = keep & (next_T >= cfg.transmittance_min)
-                            w = ti.select(blend, alpha * T_l, 0.0)
-                            for ch in ti.static(range(3)):
-                                if ti.static(color):
-                                    col[ch, lane] += rec[R_COL + ch] * w
+        # one task per tile row, rows dealt round-robin to the CPU's threads (dpgs_ti.balance):
+        # rows are independent here, and a frame of a few hundred tiles split by tile alone kept
+        # only one of two CPU threads busy (400x300)
+        n_cells = tiles_x * tiles_y * tile
+        for i in range(spread_count(n_cells)):
+            cell = spread(i, n_cells)
+            if cell < n_cells:
+                tid, row = cell // tile, cell % tile
+                x0 = (tid % tiles_x) * tile
+                y0 = (tid // tiles_x) * tile
+                start, end = ranges[slot, tid][0], ranges[slot, tid][1]
+                in_image = ti.Vector([ti.select(x0 + lane < width, 1, 0) for lane in lanes])
+                py = y0 + row
+                if py < height:
+                    T = lane_vector(1.0)
+                    col = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
+                    nrm = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
+                    dst = lane_vector(0.0)
+                    live = in_image
+                    walked = lane_vector(end)
+                    for k in range(start, end):
+                        rec = records[slot, ids[slot, k]]
+                        dy = rec[R_MY] - py
+                        if row_reached(rec, dy, x0):
+                            n_live = 0
+                            for lane in range(tile):  # a loop for LLVM's loop vectoriser (module docstring)
+                                alpha, G, keep = lane_alpha(rec, rec[R_MX] - (x0 + lane), dy)
+                                keep = keep & (live[lane] != 0)
+                                T_l = T[lane]
+                                next_T = T_l * (1.0 - alpha)
+                                stop = keep & (next_T < cfg.transmittance_min)
+                                blend = keep & (next_T >= cfg.transmittance_min)
+                                w = ti.select(blend, alpha * T_l, 0.0)
+                                for ch in ti.static(range(3)):
+                                    if ti.static(color):
+                                        col[ch, lane] += rec[R_COL + ch] * w
+                                    if ti.static(geometry):
+                                        nrm[ch, lane] += rec[R_NRM + ch] * w
                                 if ti.static(geometry):
-                                    nrm[ch, lane] += rec[R_NRM + ch] * w
+                                    dst[lane] += w * rec[R_DST]
+                                T[lane] = ti.select(blend, next_T, T_l)
+                                walked[lane] = ti.select(stop, k, walked[lane])
+                                live[lane] = ti.select(stop, 0, live[lane])
+                                n_live += live[lane]
+                            if n_live == 0:
+                                break
+                    for lane in ti.static(range(tile)):
+                        if x0 + lane < width:
+                            px = x0 + lane
+                            if ti.static(color):
+                                out_color[slot, py, px] = ti.Vector([col[0, lane], col[1, lane], col[2, lane]]) \
+                                    + T[lane] * background
+                            out_alpha[slot, py, px] = 1.0 - T[lane]
+                            out_final_T[slot, py, px] = T[lane]
+                            out_walked[slot, py, px] = walked[lane]
                             if ti.static(geometry):
-                                dst[lane] += w * rec[R_DST]
-                            T[lane] = ti.select(blend, next_T, T_l)
-                            walked[lane] = ti.select(stop, k, walked[lane])
-                            live[lane] = ti.select(stop, 0, live[lane])
-                            n_live += live[lane]
-                        if n_live == 0:
-                            break
-                for lane in ti.static(range(tile)):
-                    if x0 + lane < width:
-                        px = x0 + lane
-                        if ti.static(color):
-                            out_color[slot, py, px] = ti.Vector([col[0, lane], col[1, lane], col[2, lane]]) \
-                                + T[lane] * background
-                        out_alpha[slot, py, px] = 1.0 - T[lane]
-                        out_final_T[slot, py, px] = T[lane]
-                        out_walked[slot, py, px] = walked[lane]
-                        if ti.static(geometry):
-                            out_normal[slot, py, px] = ti.Vector([nrm[0, lane], nrm[1, lane], nrm[2, lane]])
-                            out_dist[slot, py, px] = dst[lane]
+                                out_normal[slot, py, px] = ti.Vector([nrm[0, lane], nrm[1, lane], nrm[2, lane]])
+                                out_dist[slot, py, px] = dst[lane]
 
     @ti.kernel
     def backward(
@@ -244,101 +248,103 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
         (blend.py's formula, the background and alpha terms folded into S)."""
         tiles_x = (width + tile - 1) // tile
         tiles_y = (height + tile - 1) // tile
-        ti.loop_config(block_dim=1)
-        for cell in range(tiles_x * tiles_y * bands):
-            tid, band = cell // bands, cell % bands
-            x0 = (tid % tiles_x) * tile
-            y0 = (tid // tiles_x) * tile
-            start, end = ranges[slot, tid][0], ranges[slot, tid][1]
-            for k in range(start, end):
-                sums[band, k] = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
-            for band_row in range(band_rows):
-                py = y0 + band * band_rows + band_row
-                if py < height:
-                    g_col = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
-                    g_nrm = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
-                    g_dst = lane_vector(0.0)
-                    S = lane_vector(0.0)
-                    walked = lane_vector(start)
-                    row_end = start
-                    for lane in ti.static(range(tile)):
-                        if x0 + lane < width:
-                            px = x0 + lane
-                            gc = out_color.grad[slot, py, px]
-                            s = gc.dot(out_color[slot, py, px]) - out_alpha.grad[slot, py, px] * out_final_T[slot, py, px]
-                            for ch in ti.static(range(3)):
-                                g_col[ch, lane] = gc[ch]
-                            if ti.static(geometry):
-                                gn = out_normal.grad[slot, py, px]
-                                g_dst[lane] = out_dist.grad[slot, py, px]
-                                s += gn.dot(out_normal[slot, py, px]) + g_dst[lane] * out_dist[slot, py, px]
+        n_cells = tiles_x * tiles_y * bands
+        for i in range(spread_count(n_cells)):  # bands dealt round-robin to the threads
+            cell = spread(i, n_cells)
+            if cell < n_cells:
+                tid, band = cell // bands, cell % bands
+                x0 = (tid % tiles_x) * tile
+                y0 = (tid // tiles_x) * tile
+                start, end = ranges[slot, tid][0], ranges[slot, tid][1]
+                for k in range(start, end):
+                    sums[band, k] = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
+                for band_row in range(band_rows):
+                    py = y0 + band * band_rows + band_row
+                    if py < height:
+                        g_col = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
+                        g_nrm = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
+                        g_dst = lane_vector(0.0)
+                        S = lane_vector(0.0)
+                        walked = lane_vector(start)
+                        row_end = start
+                        for lane in ti.static(range(tile)):
+                            if x0 + lane < width:
+                                px = x0 + lane
+                                gc = out_color.grad[slot, py, px]
+                                s = gc.dot(out_color[slot, py, px]) - out_alpha.grad[slot, py, px] * out_final_T[slot, py, px]
                                 for ch in ti.static(range(3)):
-                                    g_nrm[ch, lane] = gn[ch]
-                            S[lane] = s
-                            walked[lane] = out_walked[slot, py, px]
-                            row_end = ti.max(row_end, walked[lane])
-                    T = lane_vector(1.0)
-                    F = lane_vector(0.0)
-                    for k in range(start, row_end):
-                        rec = records[slot, ids[slot, k]]
-                        dy = rec[R_MY] - py
-                        if row_reached(rec, dy, x0):
-                            a, b, c, opa = rec[R_A], rec[R_B], rec[R_C], rec[R_OPA]
-                            # the pair's sums over the row's lanes
-                            sum_dp, sum_dp_dx, sum_dp_dx2, abs_x, abs_y, s_dst = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-                            s_col = ti.Vector([0.0, 0.0, 0.0])
-                            s_nrm = ti.Vector([0.0, 0.0, 0.0])
-                            for lane in range(tile):  # a loop for LLVM's loop vectoriser (module docstring)
-                                dx = rec[R_MX] - (x0 + lane)
-                                alpha, G, keep = lane_alpha(rec, dx, dy)
-                                keep = keep & (k < walked[lane])
-                                T_l = T[lane]
-                                w = ti.select(keep, alpha * T_l, 0.0)
-                                q = 0.0
-                                for ch in ti.static(range(3)):
-                                    q += g_col[ch, lane] * rec[R_COL + ch]
-                                    if ti.static(geometry):
-                                        q += g_nrm[ch, lane] * rec[R_NRM + ch]
+                                    g_col[ch, lane] = gc[ch]
                                 if ti.static(geometry):
-                                    q += g_dst[lane] * rec[R_DST]
-                                F_l = F[lane] + w * q
-                                F[lane] = F_l
-                                d_alpha = T_l * q - (S[lane] - F_l) / (1.0 - alpha)
-                                T[lane] = ti.select(keep, T_l * (1.0 - alpha), T_l)
-                                opa_G = opa * G
-                                has_grad = keep
-                                if ti.static(cfg.mask_clamp_gradient):
-                                    has_grad = keep & (opa_G <= cfg.alpha_max)
-                                d_power = ti.select(has_grad, opa_G * d_alpha, 0.0)
-                                d_power_dx = d_power * dx
-                                sum_dp += d_power
-                                sum_dp_dx += d_power_dx
-                                sum_dp_dx2 += d_power_dx * dx
-                                abs_x += ti.abs(a * d_power_dx + (b * dy) * d_power)
-                                abs_y += ti.abs((c * dy) * d_power + b * d_power_dx)
+                                    gn = out_normal.grad[slot, py, px]
+                                    g_dst[lane] = out_dist.grad[slot, py, px]
+                                    s += gn.dot(out_normal[slot, py, px]) + g_dst[lane] * out_dist[slot, py, px]
+                                    for ch in ti.static(range(3)):
+                                        g_nrm[ch, lane] = gn[ch]
+                                S[lane] = s
+                                walked[lane] = out_walked[slot, py, px]
+                                row_end = ti.max(row_end, walked[lane])
+                        T = lane_vector(1.0)
+                        F = lane_vector(0.0)
+                        for k in range(start, row_end):
+                            rec = records[slot, ids[slot, k]]
+                            dy = rec[R_MY] - py
+                            if row_reached(rec, dy, x0):
+                                a, b, c, opa = rec[R_A], rec[R_B], rec[R_C], rec[R_OPA]
+                                # the pair's sums over the row's lanes
+                                sum_dp, sum_dp_dx, sum_dp_dx2, abs_x, abs_y, s_dst = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+                                s_col = ti.Vector([0.0, 0.0, 0.0])
+                                s_nrm = ti.Vector([0.0, 0.0, 0.0])
+                                for lane in range(tile):  # a loop for LLVM's loop vectoriser (module docstring)
+                                    dx = rec[R_MX] - (x0 + lane)
+                                    alpha, G, keep = lane_alpha(rec, dx, dy)
+                                    keep = keep & (k < walked[lane])
+                                    T_l = T[lane]
+                                    w = ti.select(keep, alpha * T_l, 0.0)
+                                    q = 0.0
+                                    for ch in ti.static(range(3)):
+                                        q += g_col[ch, lane] * rec[R_COL + ch]
+                                        if ti.static(geometry):
+                                            q += g_nrm[ch, lane] * rec[R_NRM + ch]
+                                    if ti.static(geometry):
+                                        q += g_dst[lane] * rec[R_DST]
+                                    F_l = F[lane] + w * q
+                                    F[lane] = F_l
+                                    d_alpha = T_l * q - (S[lane] - F_l) / (1.0 - alpha)
+                                    T[lane] = ti.select(keep, T_l * (1.0 - alpha), T_l)
+                                    opa_G = opa * G
+                                    has_grad = keep
+                                    if ti.static(cfg.mask_clamp_gradient):
+                                        has_grad = keep & (opa_G <= cfg.alpha_max)
+                                    d_power = ti.select(has_grad, opa_G * d_alpha, 0.0)
+                                    d_power_dx = d_power * dx
+                                    sum_dp += d_power
+                                    sum_dp_dx += d_power_dx
+                                    sum_dp_dx2 += d_power_dx * dx
+                                    abs_x += ti.abs(a * d_power_dx + (b * dy) * d_power)
+                                    abs_y += ti.abs((c * dy) * d_power + b * d_power_dx)
+                                    for ch in ti.static(range(3)):
+                                        s_col[ch] += g_col[ch, lane] * w
+                                    if ti.static(geometry):
+                                        for ch in ti.static(range(3)):
+                                            s_nrm[ch] += g_nrm[ch, lane] * w
+                                        s_dst += w * g_dst[lane]
+                                out = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
                                 for ch in ti.static(range(3)):
-                                    s_col[ch] += g_col[ch, lane] * w
+                                    out[G_COL + ch] = s_col[ch]
+                                # d_power = opa G d_alpha; opa >= e^-margin / 255 wherever the row test passes
+                                out[G_OPA] = sum_dp / opa
+                                out[G_MEAN] = -(a * sum_dp_dx + b * dy * sum_dp)
+                                out[G_MEAN + 1] = -(c * dy * sum_dp + b * sum_dp_dx)
+                                out[G_CONIC] = -0.5 * sum_dp_dx2
+                                out[G_CONIC + 1] = -dy * sum_dp_dx
+                                out[G_CONIC + 2] = -0.5 * dy * dy * sum_dp
+                                out[G_ABS] = abs_x
+                                out[G_ABS + 1] = abs_y
                                 if ti.static(geometry):
                                     for ch in ti.static(range(3)):
-                                        s_nrm[ch] += g_nrm[ch, lane] * w
-                                    s_dst += w * g_dst[lane]
-                            out = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
-                            for ch in ti.static(range(3)):
-                                out[G_COL + ch] = s_col[ch]
-                            # d_power = opa G d_alpha; opa >= e^-margin / 255 wherever the row test passes
-                            out[G_OPA] = sum_dp / opa
-                            out[G_MEAN] = -(a * sum_dp_dx + b * dy * sum_dp)
-                            out[G_MEAN + 1] = -(c * dy * sum_dp + b * sum_dp_dx)
-                            out[G_CONIC] = -0.5 * sum_dp_dx2
-                            out[G_CONIC + 1] = -dy * sum_dp_dx
-                            out[G_CONIC + 2] = -0.5 * dy * dy * sum_dp
-                            out[G_ABS] = abs_x
-                            out[G_ABS + 1] = abs_y
-                            if ti.static(geometry):
-                                for ch in ti.static(range(3)):
-                                    out[G_NRM + ch] = s_nrm[ch]
-                                out[G_DST] = s_dst
-                            sums[band, k] = sums[band, k] + out  # this task owns sums[band, start:end]
+                                        out[G_NRM + ch] = s_nrm[ch]
+                                    out[G_DST] = s_dst
+                                sums[band, k] = sums[band, k] + out  # this task owns sums[band, start:end]
 
     @ti.kernel
     def scatter_gradients(
