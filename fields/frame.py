@@ -105,7 +105,8 @@ class ProjectedBuffers(FieldGroup):
     - b dx dy; opacity activated; depth camera z; color (3) RGB from SH; normal (3) camera-space
     normal facing the camera; dist plane distance -n . p_c; absgrad2d (2) the AbsGS statistic.
     radius (int pixels, 0 = culled) and the tile rectangle are computed with the projection;
-    order holds the visible Gaussians' ids sorted by depth (written by binning).
+    order holds the visible Gaussians' ids sorted by depth and rank each one's position in it (written
+    by binning; rank on the host path only).
     """
 
     def __init__(self, capacity: int, slots: int = 2):
@@ -116,7 +117,8 @@ class ProjectedBuffers(FieldGroup):
             "color": (3, real, True), "normal": (3, real, True), "dist": (None, real, True),
             "depth": (None, real, False), "absgrad2d": (2, real, False), "radius": (None, ti.i32, False),
             "rect": (4, ti.i32, False),  # tile x0, y0, x1, y1 (inclusive)
-            "order": (None, ti.i32, False)}))  # Gaussian ids sorted front to back (binning)
+            "order": (None, ti.i32, False),  # Gaussian ids sorted front to back (binning)
+            "rank": (None, ti.i32, False)}))  # each sorted Gaussian's position in order (host binning)
 
     def footprint_outputs(self) -> tuple:
         """What the projection's footprint kernel writes, in its parameters' order (mean2d, conic,
@@ -140,12 +142,15 @@ class ProjectedBuffers(FieldGroup):
 
 class TileLists(FieldGroup):
     """Per-slot depth-sorted tile lists: for tile k of slot s, the Gaussian ids
-    ``ids[s, ranges[s, k][0] : ranges[s, k][1]]`` in front-to-back order."""
+    ``ids[s, ranges[s, k][0] : ranges[s, k][1]]`` in front-to-back order. ``cursor`` (slots,
+    tiles) and ``chunk_cursor`` (chunks, tiles) are the binning's write positions (device and host
+    path)."""
 
-    def __init__(self, n_tiles: int, capacity: int, slots: int = 2):
-        self.n_tiles, self.capacity, self.slots = int(n_tiles), int(capacity), int(slots)
+    def __init__(self, n_tiles: int, capacity: int, slots: int = 2, chunks: int = 1):
+        self.n_tiles, self.capacity, self.slots, self.chunks = int(n_tiles), int(capacity), int(slots), int(chunks)
         self._allocate(((self.slots, self.capacity), {"ids": (None, ti.i32, False)}),
-                       ((self.slots, self.n_tiles), {"ranges": (2, ti.i32, False), "cursor": (None, ti.i32, False)}))
+                       ((self.slots, self.n_tiles), {"ranges": (2, ti.i32, False), "cursor": (None, ti.i32, False)}),
+                       ((self.chunks, self.n_tiles), {"chunk_cursor": (None, ti.i32, False)}))
         self.counts = np.zeros(self.slots, dtype=np.int64)  # live entries per slot
 
 

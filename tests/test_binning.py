@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import taichi as ti
 
-from dpgs_ti.render.binning import binning_kernels, box_reached
+from dpgs_ti.render.binning import SCATTER_CHUNKS, binning_kernels, box_reached
 from dpgs_ti.testing.reference_render import project_ref
 from tests.test_render_forward import CHANNELS, odd_camera, random_gaussians, render
 from tests.test_render_rows import grazing_flat_gaussians, parameter_gradients
@@ -155,7 +155,8 @@ def test_snug_lists_give_the_same_gradients(renderer, store):
 
 def test_device_sort_gives_the_host_lists(renderer, store):
     """The bitonic (depth, id) and (tile, rank) sorts of the GPU path, run on the CPU, lay out the
-    same lists as numpy's stable argsort plus the serial scatter, ties in depth included."""
+    same lists as numpy's stable argsort plus the chunked scatter, ties in depth included; both are
+    each tile's Gaussians in (depth, id) order, chunk boundaries inside the lists included."""
     rng = np.random.default_rng(33)
     params = random_gaussians(rng, 64)
     params["mean"][40:48] = params["mean"][32:40]  # equal depths: ties broken by id
@@ -171,4 +172,9 @@ def test_device_sort_gives_the_host_lists(renderer, store):
     np.testing.assert_array_equal(device_order, host_order)
     assert out["alpha"].max() > 0.5
     assert sum(len(v) for v in host.values()) > 200
+    depth = renderer.proj.depth.to_numpy()[0]
+    for ids in host.values():  # front to back, ties by id: what neither path may break
+        assert ids == sorted(ids, key=lambda g: (depth[g], g))
+    # lists long enough to hold several of the host path's chunks (64 visible Gaussians, 4 a chunk)
+    assert max(len(v) for v in host.values()) > 4 * 64 // SCATTER_CHUNKS
 

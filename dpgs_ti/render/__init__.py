@@ -21,9 +21,9 @@ import taichi as ti
 from dpgs_ti import arch
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import RasterConfig
-from dpgs_ti.render.binning import (binning_kernels, bitonic_sort, clear_tile_counts, copy_sorted_ids, depth_keys,
-                                    depth_order, pad_keys, ranks_from_sorted, read_depths, scan_tile_counts,
-                                    write_order)
+from dpgs_ti.render.binning import (SCATTER_CHUNKS, binning_kernels, bitonic_sort, clear_chunk_counts,
+                                   clear_tile_counts, copy_sorted_ids, depth_keys, depth_order, pad_keys,
+                                   ranks_from_sorted, read_depths, scan_chunk_counts, scan_tile_counts, write_order)
 from dpgs_ti.render.blend import blend_kernels, clear_absgrad, unbiased_depth
 from dpgs_ti.render.blend_rows import GRAD_SIZE, RECORD_SIZE, backward_bands, row_blend_kernels
 from dpgs_ti.render.project import projection_kernel
@@ -58,7 +58,7 @@ class Renderer:
         self._allocate_records(capacity, slots)
         t = cfg.tile_size
         self.max_tiles = ((width + t - 1) // t) * ((height + t - 1) // t)
-        self.tiles = TileLists(self.max_tiles, max(4 * capacity, 1 << 16), slots)
+        self.tiles = TileLists(self.max_tiles, max(4 * capacity, 1 << 16), slots, SCATTER_CHUNKS)
         self.backward_bands = backward_bands(cfg, self.max_tiles)
         self._isect_sums = None  # rows backward: per-intersection gradient sums, grown on demand
         self.last_counts = [dict() for _ in range(slots)]  # intersections / visible per slot
@@ -131,13 +131,14 @@ class Renderer:
             while cap < k:
                 cap *= 2
             old = self.tiles
-            self.tiles = TileLists(self.max_tiles, cap, self.frames.slots)
+            self.tiles = TileLists(self.max_tiles, cap, self.frames.slots, SCATTER_CHUNKS)
             # keep the other slots' lists (a reference view's backward may still need them)
             ids = np.zeros((old.slots, cap), dtype=np.int32)
             ids[:, : old.capacity] = old.ids.to_numpy()
             self.tiles.ids.from_numpy(ids)
             self.tiles.ranges.from_numpy(old.ranges.to_numpy())
             self.tiles.cursor.from_numpy(old.cursor.to_numpy())
+            self.tiles.chunk_cursor.from_numpy(old.chunk_cursor.to_numpy())  # the host path's positions
             old.destroy()
 
     # -- stages ---------------------------------------------------------------------------------
@@ -154,18 +155,30 @@ class Renderer:
             s = self._sort_scratch = SortScratch(max(size, 1 << 16), self.proj.capacity)
         return s
 
-    def _order_on_host(self, n: int, slot: int, width: int, height: int) -> int:
+    def _order_on_host(self, n: int, slot: int, width: int, height: int, n_tiles: int) -> tuple[int, int]:
+        """Sort on the host, then count, scan and scatter by chunks (binning); (visible, entries)."""
         p = self.proj
         depths = np.empty(n, dtype=arch.settings().np_real)
         read_depths(n, slot, p.radius, p.depth, depths)
         order = depth_order(depths)
-        write_order(len(order), slot, order, p.order)
-        self._scatter(len(order), slot, width, height, p.order, *p.tile_footprints(), self.tiles.cursor,
+        visible = len(order)
+        write_order(visible, slot, order, p.order, p.rank)
+        clear_chunk_counts(n_tiles, self.tiles.chunk_cursor)
+        self._count(n, slot, width, height, p.radius, *p.tile_footprints(), p.rank, visible, self.tiles.chunk_cursor,
+                    True)
+        total = scan_chunk_counts(slot, n_tiles, self.tiles.chunk_cursor, self.tiles.ranges)
+        self._ensure_list_capacity(total)
+        self._scatter(visible, slot, width, height, p.order, *p.tile_footprints(), self.tiles.chunk_cursor,
                       self.tiles.ids)
-        return len(order)
+        return visible, total
 
-    def _order_on_device(self, n: int, slot: int, width: int, height: int, total: int) -> int:
+    def _order_on_device(self, n: int, slot: int, width: int, height: int, n_tiles: int) -> tuple[int, int]:
+        """Count and scan per tile, then two bitonic sorts (binning); (visible, entries)."""
         p = self.proj
+        clear_tile_counts(slot, n_tiles, self.tiles.cursor)
+        self._count(n, slot, width, height, p.radius, *p.tile_footprints(), p.rank, 0, self.tiles.cursor, False)
+        total = scan_tile_counts(slot, n_tiles, self.tiles.cursor, self.tiles.ranges)
+        self._ensure_list_capacity(total)
         s = self._scratch(max(n, total))
         size = 1 << max(n - 1, 1).bit_length()
         visible = depth_keys(n, size, slot, p.radius, p.depth, s.keys, s.values)
@@ -178,25 +191,16 @@ class Renderer:
         pad_keys(total, size, s.keys)
         bitonic_sort(s.keys, s.values, size)
         copy_sorted_ids(total, slot, s.values, self.tiles.ids)
-        return visible
+        return visible, total
 
     @ti.ad.no_grad
     def _bin(self, n: int, slot: int, width: int, height: int):
         t = self.cfg.tile_size
         n_tiles = ((width + t - 1) // t) * ((height + t - 1) // t)
-        p = self.proj
-        clear_tile_counts(slot, n_tiles, self.tiles.cursor)
-        self._count(n, slot, width, height, p.radius, *p.tile_footprints(), self.tiles.cursor)
-        total = scan_tile_counts(slot, n_tiles, self.tiles.cursor, self.tiles.ranges)
-        self._ensure_list_capacity(total)
-        visible = 0
-        if total > 0:
-            if self.sort == "host":
-                visible = self._order_on_host(n, slot, width, height)
-            else:
-                visible = self._order_on_device(n, slot, width, height, total)
+        order = self._order_on_host if self.sort == "host" else self._order_on_device
+        visible, total = order(n, slot, width, height, n_tiles)
         self.last_counts[slot] = {"intersections": total, "visible": visible}
-        clear_absgrad(n, slot, p.absgrad2d)
+        clear_absgrad(n, slot, self.proj.absgrad2d)
 
     def render(self, store: GaussianStore, camera: Camera, slot: int = 0, background=(0.0, 0.0, 0.0),
                geometry: bool = True, sh_degree: int | None = None, color: bool = True):

@@ -9,13 +9,17 @@ images do not change; only the pairs the blend visits do (Speedy-Splat's SnugBox
 gsplat's opacity-aware radius). Each tile's list is front to back (camera z, ties by Gaussian index).
 
 Host ordering (``sort = "host"``, the CPU path):
-1. count_per_tile: atomic per-tile counts;
-2. an exclusive scan of the counts gives each tile's range (n_tiles values);
-3. the visible Gaussians are sorted by depth (numpy stable argsort of N depths);
-4. scatter_in_depth_order: one serial pass over the sorted Gaussians appends each to its tiles,
-   so every list comes out ordered without a per-pair sort. O(K) and deterministic.
-Device ordering (``sort = "device"``, the GPU path; nothing leaves the device): steps 1-2, then a
-bitonic sort of the visible Gaussians by (float32 depth, id) gives each its depth rank, every
+1. the visible Gaussians are sorted by depth (numpy stable argsort of N depths);
+2. the sorted list is cut into SCATTER_CHUNKS consecutive chunks; count_per_tile counts each
+   chunk's entries per tile (by_chunk; parallel over the Gaussians in id order, integer atomics);
+3. scan_chunk_counts: an exclusive scan over tiles, and within a tile over chunks, gives each
+   tile's range and each chunk its first position in every tile's list;
+4. scatter_in_depth_order: each chunk appends its Gaussians, in sorted order, to their tiles from
+   its own positions (one task per chunk), so every list comes out front to back without a
+   per-pair sort: chunk c's entries of a tile follow chunk c - 1's. O(K), parallel over chunks,
+   and the same lists on any number of cores (one serial pass before session 15).
+Device ordering (``sort = "device"``, the GPU path; nothing leaves the device): count_per_tile
+(per tile) and scan_tile_counts give the ranges, then a bitonic sort of the visible Gaussians by (float32 depth, id) gives each its depth rank, every
 intersection is emitted with the key (tile, rank), and a second bitonic sort of those keys lays the
 lists out tile by tile, each front to back. Both sorts have unique keys, so the lists equal the
 host path's wherever float32 separates the depths.
@@ -25,10 +29,17 @@ host path's wherever float32 separates the depths.
 import numpy as np
 import taichi as ti
 
+from dpgs_ti.balance import task_count, task_of
+
 # The power tests (here and in blend_rows' row test) keep a pair when its largest power is within
 # this margin below the blend's threshold: float rounding in the per-pixel power can never turn a
 # skipped pair into a blended one.
 CUTOFF_MARGIN = 1e-2
+
+# chunks of the host path's scatter: a fixed number, not the thread count, so that the work split
+# never depends on the machine; 16 keep 2-8 cores busy though the front (larger) Gaussians' chunks
+# list more tiles
+SCATTER_CHUNKS = 16
 
 # pads a bitonic sort up to a power of two: above every real key (float32 depth bits of a finite
 # positive depth stay below 0x7F800000, tile indices below 2^31 - 1)
@@ -66,6 +77,18 @@ def box_reached(mean, conic, floor, x_lo, x_hi, y_lo, y_hi):
             u_edge = ti.min(u1, ti.max(u0, -b * v_edge / a))
             q = ti.min(q, a * u_edge * u_edge + 2.0 * b * u_edge * v_edge + c * v_edge * v_edge)
     return -0.5 * q >= floor
+
+
+@ti.func
+def chunk_start(c, n_visible):
+    """First sorted position of chunk ``c`` (of SCATTER_CHUNKS) of ``n_visible`` Gaussians."""
+    return ti.cast(ti.cast(c, ti.i64) * n_visible // SCATTER_CHUNKS, ti.i32)
+
+
+@ti.func
+def chunk_of(k, n_visible):
+    """The chunk holding sorted position ``k``: the largest c with chunk_start(c) <= k."""
+    return ti.cast(((ti.cast(k, ti.i64) + 1) * SCATTER_CHUNKS - 1) // n_visible, ti.i32)
 
 
 @ti.func
@@ -119,7 +142,10 @@ def _binning_kernels(tile, snug, log_alpha_min):
     @ti.kernel
     def count_per_tile(n: ti.i32, slot: ti.i32, width: ti.i32, height: ti.i32, radius: ti.template(),
                        rect: ti.template(), mean2d: ti.template(), conic: ti.template(), opacity: ti.template(),
-                       cursor: ti.template()):
+                       rank: ti.template(), n_visible: ti.i32, cursor: ti.template(), by_chunk: ti.template()):
+        """Entries per tile, cursor[slot, t] (device path); with ``by_chunk``, per chunk of the depth
+        order and tile, cursor[c, t] with c the chunk of rank[slot, i] among ``n_visible`` (host
+        path). Integer atomic adds: exact in any order. Zero ``cursor`` first."""
         tiles_x = (width + tile - 1) // tile
         for i in range(n):
             if radius[slot, i] > 0:
@@ -128,25 +154,33 @@ def _binning_kernels(tile, snug, log_alpha_min):
                 for ty in range(r[1], r[3] + 1):
                     for tx in range(r[0], r[2] + 1):
                         if tile_listed(tx, ty, m, con, floor, snug, tile, width, height):
-                            ti.atomic_add(cursor[slot, ty * tiles_x + tx], 1)
+                            t = ty * tiles_x + tx
+                            if ti.static(by_chunk):
+                                ti.atomic_add(cursor[chunk_of(rank[slot, i], n_visible), t], 1)
+                            else:
+                                ti.atomic_add(cursor[slot, t], 1)
 
     @ti.kernel
     def scatter_in_depth_order(n_visible: ti.i32, slot: ti.i32, width: ti.i32, height: ti.i32,
                                order: ti.template(), rect: ti.template(), mean2d: ti.template(),
-                               conic: ti.template(), opacity: ti.template(), cursor: ti.template(),
+                               conic: ti.template(), opacity: ti.template(), chunk_cursor: ti.template(),
                                ids: ti.template()):
+        """Each chunk's Gaussians, in sorted order, into their tiles' lists at the chunk's positions
+        (scan_chunk_counts), advancing them."""
         tiles_x = (width + tile - 1) // tile
-        ti.loop_config(serialize=True)
-        for k in range(n_visible):
-            g = order[slot, k]
-            m, con = mean2d[slot, g], conic[slot, g]
-            r, floor = listed_tiles(rect[slot, g], m, con, opacity[slot, g], snug, tile, log_alpha_min)
-            for ty in range(r[1], r[3] + 1):
-                for tx in range(r[0], r[2] + 1):
-                    if tile_listed(tx, ty, m, con, floor, snug, tile, width, height):
-                        t = ty * tiles_x + tx
-                        ids[slot, cursor[slot, t]] = g
-                        cursor[slot, t] += 1
+        for i in range(task_count(SCATTER_CHUNKS)):  # one chunk per task, in parallel (dpgs_ti.balance)
+            c = task_of(i, SCATTER_CHUNKS)
+            if c >= 0:
+                for k in range(chunk_start(c, n_visible), chunk_start(c + 1, n_visible)):
+                    g = order[slot, k]
+                    m, con = mean2d[slot, g], conic[slot, g]
+                    r, floor = listed_tiles(rect[slot, g], m, con, opacity[slot, g], snug, tile, log_alpha_min)
+                    for ty in range(r[1], r[3] + 1):
+                        for tx in range(r[0], r[2] + 1):
+                            if tile_listed(tx, ty, m, con, floor, snug, tile, width, height):
+                                t = ty * tiles_x + tx
+                                ids[slot, chunk_cursor[c, t]] = g
+                                chunk_cursor[c, t] += 1
 
     @ti.kernel
     def emit_tile_keys(n: ti.i32, slot: ti.i32, width: ti.i32, height: ti.i32, radius: ti.template(),
@@ -190,6 +224,28 @@ def scan_tile_counts(slot: ti.i32, n_tiles: ti.i32, cursor: ti.template(), range
 
 
 @ti.kernel
+def clear_chunk_counts(n_tiles: ti.i32, chunk_cursor: ti.template()):
+    for c, k in ti.ndrange(SCATTER_CHUNKS, n_tiles):
+        chunk_cursor[c, k] = 0
+
+
+@ti.kernel
+def scan_chunk_counts(slot: ti.i32, n_tiles: ti.i32, chunk_cursor: ti.template(), ranges: ti.template()) -> ti.i32:
+    """Turn per-chunk, per-tile counts into each tile's [start, end) range and each chunk's first
+    position in the tile's list (chunks in order within a tile); returns the total."""
+    total = 0
+    ti.loop_config(serialize=True)
+    for k in range(n_tiles):
+        start = total
+        for c in range(SCATTER_CHUNKS):
+            count = chunk_cursor[c, k]
+            chunk_cursor[c, k] = total
+            total += count
+        ranges[slot, k] = ti.Vector([start, total])
+    return total
+
+
+@ti.kernel
 def read_depths(n: ti.i32, slot: ti.i32, radius: ti.template(), depth: ti.template(), out: ti.types.ndarray()):
     """Depth of each Gaussian, +inf where it is culled, into a host array (N,)."""
     for i in range(n):
@@ -197,9 +253,11 @@ def read_depths(n: ti.i32, slot: ti.i32, radius: ti.template(), depth: ti.templa
 
 
 @ti.kernel
-def write_order(n_visible: ti.i32, slot: ti.i32, ids: ti.types.ndarray(), order: ti.template()):
+def write_order(n_visible: ti.i32, slot: ti.i32, ids: ti.types.ndarray(), order: ti.template(), rank: ti.template()):
+    """order[slot, :n_visible] = ids and each listed Gaussian's position there, rank[slot, ids[k]] = k."""
     for k in range(n_visible):
         order[slot, k] = ids[k]
+        rank[slot, ids[k]] = k
 
 
 def depth_order(depth_or_inf: np.ndarray) -> np.ndarray:
