@@ -137,3 +137,42 @@ def test_depth_gradient_reaches_the_plane_parameters(renderer, store, cotangents
     # moving the plane away from the camera (+z) deepens every covered pixel by the same amount
     assert g[2] == pytest.approx(covered, rel=1e-6)
     assert abs(g[0]) < 1e-6 * covered and abs(g[1]) < 1e-6 * covered
+
+
+@pytest.mark.parametrize("sh_active", [0, 1, 3])
+def test_sh_colour_reverse_pass_matches_taichis_autodiff(renderer, store, sh_active):
+    """The hand-written SH colour backward against Taichi's reverse-mode autodiff of the same
+    forward kernel: every coefficient's gradient and the mean's (through the viewing direction),
+    with some colour channels clamped at 0 and Gaussians behind the camera."""
+    from dpgs_ti.render.project import projection_kernel
+
+    params, cam = make_scene(7, n=40)
+    params["sh"][:10, 0] -= 2.0  # rgb < 0: clamped, no gradient
+    params["mean"][-5:] = np.array(cam.center) - 2.0 * np.array(cam.R[2])  # behind the camera
+    store.set_params(**params)
+    project = projection_kernel(renderer.cfg, store.n_sh)
+    proj, n = renderer.proj, store.count
+    camera = (ti.math.mat3(cam.R), ti.math.vec3(cam.t), ti.math.vec3(cam.center), cam.near, cam.far, sh_active)
+    project.sh_colour(n, 0, store.mean, store.sh, proj.color, *camera)
+    g_colour = np.random.default_rng(8).normal(size=proj.color.grad.shape + (3,))
+
+    def reverse(run):
+        store.clear_gradients()
+        proj.color.grad.from_numpy(g_colour)  # Taichi's reverse pass zeroes it (an overwritten output)
+        run()
+        return store.mean.grad.to_numpy()[:n], store.sh.grad.to_numpy()[:n]
+
+    taichi_mean, taichi_sh = reverse(lambda: project.sh_colour.grad(n, 0, store.mean, store.sh, proj.color, *camera))
+    mean, sh = reverse(lambda: project.sh_colour_backward(n, 0, store.mean, store.sh, proj.color, store.mean.grad,
+                                                          store.sh.grad, *camera))
+    colour = proj.color.to_numpy()[0, :n]
+    assert (colour[:35] == 0).any() and (colour[:35] > 0).any()
+    assert (taichi_mean[35:] == 0).all()
+    # degree 0 is constant over directions; above it the visible means with an unclamped channel
+    # have a gradient
+    with_gradient = (np.abs(taichi_mean[:35]).max(axis=1) > 0).sum()
+    assert with_gradient >= 25 if sh_active else with_gradient == 0
+    used = (sh_active + 1) ** 2
+    assert (taichi_sh[:, used:] == 0).all() and np.abs(taichi_sh[:35, :used]).max() > 0
+    np.testing.assert_allclose(mean, taichi_mean, rtol=1e-10, atol=1e-13)
+    np.testing.assert_allclose(sh, taichi_sh, rtol=1e-10, atol=1e-13)

@@ -1,6 +1,6 @@
 """Per-Gaussian projection: EWA screen covariance, conic, radius, tile rectangle, SH colour,
-camera-space normal and plane distance. Differentiated by Taichi's autodiff (static loops only),
-in three kernels (projection_kernel says why).
+camera-space normal and plane distance, in three kernels with reverse passes: two hand-written,
+one (the plane) Taichi's autodiff (projection_kernel says why).
 
 Units: means in scene units, mean2d in pixels (pixel centres at integers), depth = camera z.
 """
@@ -49,6 +49,33 @@ def sh_basis(d):
             SH_C3[4] * x * (4.0 * zz - xx - yy),
             SH_C3[5] * z * (xx - yy),
             SH_C3[6] * x * (xx - 3.0 * yy),
+        ]
+    )
+
+
+@ti.func
+def sh_basis_gradient(d):
+    """d sh_basis(d) / d d, (16, 3): row k the gradient of basis value k (sh_basis' order)."""
+    x, y, z = d[0], d[1], d[2]
+    xx, yy, zz = x * x, y * y, z * z
+    return ti.Matrix(
+        [
+            [0.0, 0.0, 0.0],
+            [0.0, -SH_C1, 0.0],
+            [0.0, 0.0, SH_C1],
+            [-SH_C1, 0.0, 0.0],
+            [SH_C2[0] * y, SH_C2[0] * x, 0.0],
+            [0.0, SH_C2[1] * z, SH_C2[1] * y],
+            [-2.0 * SH_C2[2] * x, -2.0 * SH_C2[2] * y, 4.0 * SH_C2[2] * z],
+            [SH_C2[3] * z, 0.0, SH_C2[3] * x],
+            [2.0 * SH_C2[4] * x, -2.0 * SH_C2[4] * y, 0.0],
+            [6.0 * SH_C3[0] * x * y, 3.0 * SH_C3[0] * (xx - yy), 0.0],
+            [SH_C3[1] * y * z, SH_C3[1] * x * z, SH_C3[1] * x * y],
+            [-2.0 * SH_C3[2] * x * y, SH_C3[2] * (4.0 * zz - xx - 3.0 * yy), 8.0 * SH_C3[2] * y * z],
+            [-6.0 * SH_C3[3] * x * z, -6.0 * SH_C3[3] * y * z, SH_C3[3] * (6.0 * zz - 3.0 * xx - 3.0 * yy)],
+            [SH_C3[4] * (4.0 * zz - 3.0 * xx - yy), -2.0 * SH_C3[4] * x * y, 8.0 * SH_C3[4] * x * z],
+            [2.0 * SH_C3[5] * x * z, -2.0 * SH_C3[5] * y * z, SH_C3[5] * (xx - yy)],
+            [3.0 * SH_C3[6] * (xx - yy), -6.0 * SH_C3[6] * x * y, 0.0],
         ]
     )
 
@@ -121,11 +148,12 @@ def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
     False skips the SH colour (renders that blend geometry only).
 
     It runs three kernels: the screen footprint (mean2d, conic, opacity, depth, radius, tile
-    rectangle) with a hand-written reverse pass (``footprint_backward``), then SH colour and plane
-    (normal, distance), which Taichi differentiates. Taichi's reverse pass of the covariance chain
-    took about 110 s of CPU to compile (of the whole projection, one kernel then: 170 s, most of a
-    renderer's first use); the hand-written one compiles in seconds. tests/test_render_grad.py
-    checks all of them against finite differences.
+    rectangle) with a hand-written reverse pass (``footprint_backward``), the SH colour, also with
+    one (``sh_colour_backward``), and the plane (normal, distance), which Taichi differentiates.
+    Taichi's reverse pass of the covariance chain took about 110 s of CPU to compile (of the whole
+    projection, one kernel then: 170 s, most of a renderer's first use); the hand-written one
+    compiles in seconds; that of the SH colour runs 3x faster than Taichi's. tests/test_render_grad.py
+    checks all of them against finite differences, and the SH colour's against Taichi's.
     """
     tile = cfg.tile_size
 
@@ -274,6 +302,44 @@ def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
                 p_color[slot, i] = ti.Vector([0.0, 0.0, 0.0])
 
     @ti.kernel
+    def sh_colour_backward(n: ti.i32, slot: ti.i32, mean: ti.template(), sh: ti.template(), p_color: ti.template(),
+                           g_mean: ti.template(), g_sh: ti.template(), R: ti.math.mat3, t: ti.math.vec3,
+                           center: ti.math.vec3, near: float, far: float, sh_active: ti.i32):
+        """sh_colour's reverse pass: p_color.grad -> sh.grad and mean.grad (through the viewing
+        direction), added to them. Taichi's reverse pass of sh_colour took 3x as long (7.1-7.4
+        against 2.2 ms per call on a trained store of 58K Gaussians, degree 3;
+        docs/benchmark/speed/README.md, session 15)."""
+        for i in range(n):
+            mu = mean[i]
+            if visible_depth((rotate(R, mu) + t)[2], near, far):
+                dvec = mu - center
+                length = dvec.norm()
+                d = dvec / length
+                basis = sh_basis(d)
+                # colour = max(rgb, 0): no gradient where it clamped (rgb > 0 exactly where colour > 0)
+                colour, g = p_color[slot, i], p_color.grad[slot, i]
+                for ch in ti.static(range(3)):
+                    g[ch] = ti.select(colour[ch] > 0.0, g[ch], 0.0)
+                jac = sh_basis_gradient(d)
+                g_d = ti.Vector([0.0, 0.0, 0.0])
+                for k in ti.static(range(n_sh)):
+                    if k < (sh_active + 1) * (sh_active + 1):
+                        c_k = ti.Vector([sh[i][k, 0], sh[i][k, 1], sh[i][k, 2]])
+                        g_d += c_k.dot(g) * ti.Vector([jac[k, 0], jac[k, 1], jac[k, 2]])
+                        for ch in ti.static(range(3)):
+                            g_sh[i][k, ch] = g_sh[i][k, ch] + basis[k] * g[ch]
+                # d = dvec / |dvec|: the Jacobian (I - d d^T) / |dvec|
+                g_mean[i] = g_mean[i] + (g_d - d * d.dot(g_d)) / length
+
+    @ti.ad.grad_replaced
+    def sh_colour_pass(n, slot, mean, sh, p_color, camera_args):
+        sh_colour(n, slot, mean, sh, p_color, *camera_args)
+
+    @ti.ad.grad_for(sh_colour_pass)
+    def sh_colour_pass_grad(n, slot, mean, sh, p_color, camera_args):
+        sh_colour_backward(n, slot, mean, sh, p_color, mean.grad, sh.grad, *camera_args)
+
+    @ti.kernel
     def plane(n: ti.i32, slot: ti.i32, mean: ti.template(), quat: ti.template(), log_scale: ti.template(),
               p_normal: ti.template(), p_dist: ti.template(), R: ti.math.mat3, t: ti.math.vec3, near: float,
               far: float):
@@ -309,7 +375,9 @@ def projection_kernel(cfg: RasterConfig, n_sh: int, color: bool = True):
         footprint_pass(n, slot, store.footprint_parameters(), proj.footprint_outputs(),
                        (R, t, intrinsics, camera.width, camera.height, camera.near, camera.far))
         if color:
-            sh_colour(n, slot, store.mean, store.sh, proj.color, R, t, center, camera.near, camera.far, sh_active)
+            sh_colour_pass(n, slot, store.mean, store.sh, proj.color, (R, t, center, camera.near, camera.far, sh_active))
         plane(n, slot, store.mean, store.quat, store.log_scale, proj.normal, proj.dist, R, t, camera.near, camera.far)
 
+    # for tests/test_render_grad.py: the hand-written reverse pass against Taichi's of the same kernel
+    project.sh_colour, project.sh_colour_backward = sh_colour, sh_colour_backward
     return project
