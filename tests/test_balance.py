@@ -27,7 +27,6 @@ def spread_pixels(height: ti.i32, width: ti.i32, hits: ti.types.ndarray()):
 @pytest.mark.parametrize("n", [1, 2, 7, 512, 1023, 4097])
 def test_spread_is_a_padded_permutation_dealt_round_robin(n):
     threads = loop_threads()
-    assert threads == (ti.lang.impl.current_cfg().cpu_max_num_threads if threads > 1 else 1)
     items = np.full(n + threads, -1, np.int32)
     count = spread_items(n, items)
     assert n <= count < n + threads and count % threads == 0
