@@ -130,18 +130,26 @@ def _sample_in_gaussians(params: dict, rows: np.ndarray, rng: np.random.Generato
     return np.einsum("nij,nj->ni", quaternion_to_matrix(params["quat"][rows]), local) + params["mean"][rows]
 
 
-def _grown_state(state: dict, rows: np.ndarray, mean: np.ndarray, log_scale: np.ndarray) -> dict:
-    """``state`` (a store snapshot) followed by copies of ``rows`` with new centres and log scales;
-    the copies' gradients, Adam moments and statistics are zero."""
-    grown = {}
+def _kept_state(state: dict, rows: np.ndarray, replaced: dict, keep: np.ndarray) -> dict:
+    """``state`` (a store snapshot of n rows) followed by copies of ``rows`` with the parameters
+    ``replaced`` ({name: (len(rows), ...)}: new centres and log scales), then only the rows where
+    ``keep`` (n + len(rows),) is True; the copies' gradients and Adam moments, and every
+    statistic, are zero. Each array is gathered once, without building the grown one (at 60K
+    Gaussians with SH degree 3 that halved the densification's host time)."""
+    n = len(keep) - len(rows)
+    old, new = np.flatnonzero(keep[:n]), np.flatnonzero(keep[n:])
+    kept = {}
     for key, a in state.items():
         kind, name = key
+        if kind == "stat":
+            kept[key] = np.zeros((len(old) + len(new),) + a.shape[1:], dtype=a.dtype)
+            continue
         if kind == "param":
-            extra = {"mean": mean, "log_scale": log_scale}.get(name, a[rows])
+            extra = replaced[name][new] if name in replaced else a[rows[new]]
         else:
-            extra = np.zeros((len(rows),) + a.shape[1:], dtype=a.dtype)
-        grown[key] = np.concatenate([a, extra.astype(a.dtype)])
-    return grown
+            extra = np.zeros((len(new),) + a.shape[1:], dtype=a.dtype)
+        kept[key] = np.concatenate([a.take(old, axis=0), extra.astype(a.dtype)])
+    return kept
 
 
 def _mean_gradients(stats: dict):
@@ -214,15 +222,17 @@ def densify_and_prune(store, cfg: DensifyConfig, extent: float, rng: np.random.G
     child_mean = _sample_in_gaussians(params, children, rng)
     child_log_scale = params["log_scale"][children] - np.log(cfg.split_scale_divisor)
 
-    # One snapshot in, one restore out: the store's host transfers dominate the cost.
+    # One snapshot in, one restore out. The prune rule needs three of the grown parameters only.
     new_rows = np.concatenate([clone_rows, children])
-    grown = _grown_state(state, new_rows, np.concatenate([clone_mean, child_mean]),
-                         np.concatenate([params["log_scale"][clone_rows], child_log_scale]))
+    replaced = {"mean": np.concatenate([clone_mean, child_mean]),
+                "log_scale": np.concatenate([params["log_scale"][clone_rows], child_log_scale])}
+    grown = {name: np.concatenate([params[name], replaced.get(name, params[name][new_rows]).astype(params[name].dtype)])
+             for name in ("mean", "log_scale", "opacity")}
     n_grown = n_total + len(children)
-    opacity = 1.0 / (1.0 + np.exp(-grown[("param", "opacity")]))
+    opacity = 1.0 / (1.0 + np.exp(-grown["opacity"]))
     prune = opacity < cfg.min_opacity
     if cfg.size_prune and iteration > cfg.size_prune_from_iter:
-        all_scale = np.exp(grown[("param", "log_scale")]).max(axis=1)
+        all_scale = np.exp(grown["log_scale"]).max(axis=1)
         # radii of this densification window (PGSR reads them after resetting them, i.e. never prunes
         # on screen size; we use the values it meant to use; new Gaussians have none yet)
         radius = np.concatenate([stats["max_radius2d"], np.zeros(n_grown - n_before)])
@@ -230,15 +240,11 @@ def densify_and_prune(store, cfg: DensifyConfig, extent: float, rng: np.random.G
     if cfg.prune_unseen:  # what no training view needs
         if cameras is None:
             raise ValueError("densify_and_prune: prune_unseen needs the training cameras")
-        prune |= unseen_by_every_view(grown[("param", "mean")], np.exp(grown[("param", "log_scale")]).max(axis=1),
-                                      cameras, cfg.unseen_sigmas)
+        prune |= unseen_by_every_view(grown["mean"], np.exp(grown["log_scale"]).max(axis=1), cameras,
+                                      cfg.unseen_sigmas)
     parents = np.concatenate([split, np.zeros(n_grown - n_total, dtype=bool)])
     keep = ~(parents | prune)
-    kept = {key: a[keep] for key, a in grown.items()}
-    for key in kept:
-        if key[0] == "stat":
-            kept[key][:] = 0
-    store.restore(kept, int(keep.sum()))
+    store.restore(_kept_state(state, new_rows, replaced, keep), int(keep.sum()))
     return {"cloned": len(clone_rows), "split": len(split_rows), "abs_split": abs_only,
             "pruned": int((prune & ~parents).sum()), "count": store.count}
 

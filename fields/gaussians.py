@@ -24,6 +24,7 @@ import numpy as np
 import taichi as ti
 
 from dpgs_ti import arch
+from fields.transfer import element_shape, rows_from_numpy, rows_to_numpy
 from fields.zeroing import zero_first
 
 PARAMS = ("mean", "quat", "log_scale", "opacity", "sh")
@@ -113,15 +114,15 @@ class GaussianStore:
 
     def snapshot(self) -> dict:
         """All live state as numpy arrays (first ``count`` rows), keyed like ``("param", "mean")``."""
-        return {key: f.to_numpy()[: self.count].copy() for key, f in self._all_fields()}
+        return {key: rows_to_numpy(f, self.count) for key, f in self._all_fields()}
 
     def _restore(self, arrays: dict, count: int):
+        """Rows [0, count) from ``arrays``; the rows live before and not now are zeroed, so that
+        every row past ``count`` stays zero (as allocated)."""
         if count > self.capacity:
             raise ValueError(f"{count} Gaussians exceed capacity {self.capacity}")
         for key, f in self._all_fields():
-            full = np.zeros_like(f.to_numpy())
-            full[:count] = arrays[key][:count]
-            f.from_numpy(full)
+            rows_from_numpy(f, np.asarray(arrays[key])[:count], clear_until=self.count)
         self.count = count
 
     def restore(self, arrays: dict, count: int):
@@ -157,15 +158,12 @@ class GaussianStore:
         state = {}
         for key, f in self._all_fields():
             kind, name = key
-            if kind == "param":
-                state[key] = np.asarray(arrays[name], dtype=f.to_numpy().dtype)
-            else:
-                state[key] = np.zeros((n,) + f.to_numpy().shape[1:], dtype=f.to_numpy().dtype)
+            state[key] = np.asarray(arrays[name]) if kind == "param" else np.zeros((n,) + element_shape(f))
         self._restore(state, n)
 
     def get_params(self) -> dict:
         """The live parameters as numpy arrays, keyed by attribute name."""
-        return {k: f.to_numpy()[: self.count].copy() for k, f in self.params.items()}
+        return {k: rows_to_numpy(f, self.count) for k, f in self.params.items()}
 
     # -- growth and compaction ------------------------------------------------------------------
     def _grow_to(self, n: int):

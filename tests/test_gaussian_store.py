@@ -51,8 +51,34 @@ def test_compaction_keeps_order_and_alignment():
     after = store.snapshot()
     for key, value in state.items():
         np.testing.assert_array_equal(after[key], value[keep], err_msg=str(key))
-    # rows past the live count are cleared, so a later append cannot resurrect stale values
-    assert np.all(store.mean.to_numpy()[4:] == 0)
+    # rows past the live count are cleared in every field, so a later append cannot resurrect
+    # stale values
+    for key, f in store._all_fields():
+        assert np.all(f.to_numpy()[4:] == 0), key
+
+
+def test_row_transfers_copy_the_first_rows_of_every_field_kind():
+    import taichi as ti
+    from fields.transfer import rows_from_numpy, rows_to_numpy
+    rng = np.random.default_rng(2)
+    fields = {"scalar": ti.field(float, shape=9), "int": ti.field(ti.i32, shape=9),
+              "vector": ti.Vector.field(3, float, shape=9), "matrix": ti.Matrix.field(4, 3, float, shape=9)}
+    for name, f in fields.items():
+        full = rng.normal(size=f.to_numpy().shape) * 100
+        f.from_numpy(full.astype(f.to_numpy().dtype))
+        whole = f.to_numpy()
+        np.testing.assert_array_equal(rows_to_numpy(f, 5), whole[:5], err_msg=name)
+        assert rows_to_numpy(f, 0).shape == (0,) + whole.shape[1:]
+        new = (rng.normal(size=(3,) + whole.shape[1:]) * 100).astype(whole.dtype)
+        rows_from_numpy(f, new, clear_until=6)  # rows 3..5 were live, 6.. are left alone
+        after = f.to_numpy()
+        np.testing.assert_array_equal(after[:3], new, err_msg=name)
+        np.testing.assert_array_equal(after[3:6], 0, err_msg=name)
+        np.testing.assert_array_equal(after[6:], whole[6:], err_msg=name)
+    with pytest.raises(ValueError, match="do not fit"):
+        rows_from_numpy(fields["vector"], np.zeros((3, 4)))
+    with pytest.raises(ValueError, match="do not fit"):
+        rows_from_numpy(fields["scalar"], np.zeros(10))
 
 
 def test_rendering_follows_the_store_after_growth(renderer):

@@ -17,7 +17,7 @@ LAYERS = (
                     "dpgs_ti.config.prior", "dpgs_ti.config.raster", "dpgs_ti.config.run", "dpgs_ti.config.scene",
                     "dpgs_ti.config.settings", "dpgs_ti.config.train", "dpgs_ti.config.tsdf", "dpgs_ti.rotations",
                     "dpgs_ti.io", "dpgs_ti.io.checkpoint", "dpgs_ti.io.ply")),
-    ("fields", ("fields", "fields.frame", "fields.gaussians", "fields.zeroing")),
+    ("fields", ("fields", "fields.frame", "fields.gaussians", "fields.transfer", "fields.zeroing")),
     ("scenes", ("scenes", "scenes.assemble", "scenes.cli", "scenes.colmap", "scenes.dtu", "scenes.imageio",
                 "scenes.init_points", "scenes.load", "scenes.motorcycle", "scenes.normal_prior_files", "scenes.scene",
                 "scenes.synthetic", "scenes.synthetic.catalogue", "scenes.synthetic.degrade",
