@@ -144,11 +144,12 @@ class TileLists(FieldGroup):
     """Per-slot depth-sorted tile lists: for tile k of slot s, the Gaussian ids
     ``ids[s, ranges[s, k][0] : ranges[s, k][1]]`` in front-to-back order. ``cursor`` (slots,
     tiles) and ``chunk_cursor`` (chunks, tiles) are the binning's write positions (device and host
-    path)."""
+    path); ``row_masks`` (slots, capacity) the rows blend's rows of its tile that each listed
+    Gaussian reaches (dpgs_ti.render.blend_rows)."""
 
     def __init__(self, n_tiles: int, capacity: int, slots: int = 2, chunks: int = 1):
         self.n_tiles, self.capacity, self.slots, self.chunks = int(n_tiles), int(capacity), int(slots), int(chunks)
-        self._allocate(((self.slots, self.capacity), {"ids": (None, ti.i32, False)}),
+        self._allocate(((self.slots, self.capacity), {"ids": (None, ti.i32, False), "row_masks": (None, ti.i32, False)}),
                        ((self.slots, self.n_tiles), {"ranges": (2, ti.i32, False), "cursor": (None, ti.i32, False)}),
                        ((self.chunks, self.n_tiles), {"chunk_cursor": (None, ti.i32, False)}))
         self.counts = np.zeros(self.slots, dtype=np.int64)  # live entries per slot

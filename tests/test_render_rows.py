@@ -143,3 +143,51 @@ def test_gaussian_spanning_many_tiles_is_skipped_by_rows_it_misses(renderer, sto
     covered = ref["alpha"] > 0
     assert 100 < covered.sum() < 0.5 * covered.size
     assert_matches_reference(out, ref)
+
+
+def test_row_masks_hold_every_row_a_pair_blends_in_and_little_more(renderer, store):
+    """Each intersection's row mask against float64 on the projected Gaussians: every row where a
+    pixel passes alpha >= 1/255 has its bit (the blend skips the others), a set bit has the
+    ellipse's continuous peak along the row within the cut-off margin, rows below the image are
+    clear."""
+    from dpgs_ti.render.binning import CUTOFF_MARGIN
+    rng = np.random.default_rng(23)
+    params = grazing_flat_gaussians(rng, 60)
+    cam = odd_camera(width=53, height=41)
+    render(renderer, store, params, cam)
+    t, n = renderer.cfg.tile_size, renderer.last_counts[0]["intersections"]
+    ids = renderer.tiles.ids.to_numpy()[0, :n]
+    masks = renderer.tiles.row_masks.to_numpy()[0, :n]
+    ranges = renderer.tiles.ranges.to_numpy()[0]
+    p = renderer.proj
+    mean = p.mean2d.to_numpy()[0].astype(np.float64)
+    conic = p.conic.to_numpy()[0].astype(np.float64)
+    opacity = p.opacity.to_numpy()[0].astype(np.float64)
+    tiles_x = (cam.width + t - 1) // t
+    blended_rows = skipped = 0
+    for tile, (start, end) in enumerate(ranges[: tiles_x * ((cam.height + t - 1) // t)]):
+        x0, y0 = (tile % tiles_x) * t, (tile // tiles_x) * t
+        xs = np.arange(x0, x0 + t, dtype=np.float64)  # the lanes, in the image or not, as the blend
+        for k in range(start, end):
+            g = ids[k]
+            (a, b, c), o = conic[g], opacity[g]
+            floor = np.log(renderer.cfg.alpha_min) - np.log(o)
+            for row in range(t):
+                bit = (masks[k] >> row) & 1
+                y = y0 + row
+                if y >= cam.height:
+                    assert bit == 0
+                    continue
+                dx, dy = mean[g, 0] - xs, mean[g, 1] - y
+                power = -0.5 * (a * dx * dx + c * dy * dy) - b * dx * dy
+                if np.any((power >= floor) & (power <= 0)):
+                    blended_rows += 1
+                    assert bit == 1, (k, row)
+                # the power along the whole row segment [x0, x0 + t - 1] peaks at its clamped stationary point
+                x_peak = np.clip(mean[g, 0] + b * dy / a, x0, x0 + t - 1)
+                peak = -0.5 * (a * (mean[g, 0] - x_peak) ** 2 + c * dy * dy) - b * (mean[g, 0] - x_peak) * dy
+                if bit:
+                    assert peak >= floor - CUTOFF_MARGIN - 1e-3, (k, row)
+                else:
+                    skipped += 1
+    assert blended_rows > 100 and skipped > 100

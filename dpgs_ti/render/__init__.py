@@ -71,10 +71,10 @@ class Renderer:
         def blend_grad(slot, geometry, width, height, background, n_gaussians):
             p = self.proj
             if self.blend_variant == "rows":
-                _, _, backward, scatter = row_blend_kernels(self.cfg, geometry, True, self.backward_bands)
+                *_, backward, scatter = row_blend_kernels(self.cfg, geometry, True, self.backward_bands)
                 n_isect = self.last_counts[slot]["intersections"]
                 sums = self._isect_sum_buffer(n_isect)
-                backward(slot, width, height, self.tiles.ids, self.tiles.ranges, self._records,
+                backward(slot, width, height, self.tiles.ids, self.tiles.ranges, self._records, self.tiles.row_masks,
                          *self.frames.blend_outputs(), sums)
                 scatter(n_isect, slot, self.tiles.ids, sums, *p.splats(), p.absgrad2d)
             else:
@@ -86,9 +86,11 @@ class Renderer:
 
     def _blend_forward(self, slot, geometry, color, width, height, background, n_gaussians):
         if self.blend_variant == "rows":
-            pack, forward, _, _ = row_blend_kernels(self.cfg, geometry, color, self.backward_bands)
+            pack, row_masks, forward, _, _ = row_blend_kernels(self.cfg, geometry, color, self.backward_bands)
             pack(n_gaussians, slot, *self.proj.splats(), self._records)
-            forward(slot, width, height, background, self.tiles.ids, self.tiles.ranges, self._records,
+            t = self.tiles
+            row_masks(slot, width, height, t.ids, t.ranges, self._records, t.row_masks)
+            forward(slot, width, height, background, t.ids, t.ranges, self._records, t.row_masks,
                     *self.frames.blend_outputs())
         else:
             forward, _ = blend_kernels(self.cfg, geometry, color)
@@ -136,6 +138,9 @@ class Renderer:
             ids = np.zeros((old.slots, cap), dtype=np.int32)
             ids[:, : old.capacity] = old.ids.to_numpy()
             self.tiles.ids.from_numpy(ids)
+            masks = np.zeros((old.slots, cap), dtype=np.int32)
+            masks[:, : old.capacity] = old.row_masks.to_numpy()
+            self.tiles.row_masks.from_numpy(masks)
             self.tiles.ranges.from_numpy(old.ranges.to_numpy())
             self.tiles.cursor.from_numpy(old.cursor.to_numpy())
             self.tiles.chunk_cursor.from_numpy(old.chunk_cursor.to_numpy())  # the host path's positions

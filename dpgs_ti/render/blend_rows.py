@@ -11,8 +11,10 @@ alpha clamp and its gradient mask), organised for the CPU [renderer §2.10, §6.
   lane's dot product instead of the lanes (docs/benchmark/speed/README.md, session 14);
 * the exponential is an inline polynomial (``fast_exp``): ``ti.exp`` is a scalar libm call that
   blocks vectorisation;
-* a row skips a Gaussian whose ellipse {alpha >= 1/255} misses the row's 16 pixels (``row_reached``),
-  before any per-pixel work; a row stops when all its pixels have saturated;
+* a row skips a Gaussian whose ellipse {alpha >= 1/255} misses the row's 16 pixels before any
+  per-pixel work, by one bit of the intersection's row mask (``row_masks``: the row test of all 16
+  rows at once, before the blend), so that a row reads the Gaussian's record only for the third or
+  so of its tile's list that reaches it; a row stops when all its pixels have saturated;
 * the backward accumulates each Gaussian's gradient over a row's lanes in registers and adds it to
   a per-intersection buffer with plain stores. A tile's rows are split into bands
   (``backward_bands``: enough for several hundred tasks per frame), one task each, each band with
@@ -46,12 +48,14 @@ LN2_HI = 0.693145751953125  # ln 2 split so that n * LN2_HI is exact for |n| < 2
 LN2_LO = 1.4286068203094172e-06
 LOG2E = 1.4426950408889634
 
-# record layout (pack_records): mean2d, conic (a, b, c), opacity, power floor, colour, normal, distance
-R_MX, R_MY, R_A, R_B, R_C, R_OPA, R_FLOOR, R_COL, R_NRM, R_DST = 0, 1, 2, 3, 4, 5, 6, 7, 10, 13
-RECORD_SIZE = 14
+# record layout (pack_records): mean2d, conic (a, b, c), opacity, the row test's constants
+# (row_reached), colour, normal, distance: 16 values, one 64-byte cache line in float32
+R_MX, R_MY, R_A, R_B, R_C, R_OPA, R_DY2_MAX, R_SLOPE, R_SPREAD, R_COL, R_NRM, R_DST = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 12, 15
+RECORD_SIZE = 16
 # per-intersection gradient sums: colour, opacity, mean2d, conic, |d mean2d| (AbsGS), normal, distance
 G_COL, G_OPA, G_MEAN, G_CONIC, G_ABS, G_NRM, G_DST = 0, 3, 4, 6, 9, 11, 14
 GRAD_SIZE = 15
+MASK_BITS = 32  # row masks are i32: bit r for row r of the tile
 
 
 @functools.cache
@@ -91,11 +95,13 @@ def backward_bands(cfg: RasterConfig, tiles: int) -> int:
 
 @functools.cache
 def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, bands: int = 1):
-    """(pack_records, forward, backward, scatter_gradients) for one config; ``geometry`` adds the
+    """(pack_records, row_masks, forward, backward, scatter_gradients) for one config; ``geometry`` adds the
     normal and distance channels; ``color`` False leaves the colour buffer untouched (forward only:
     renders without gradients); ``bands``: the backward's bands of rows per tile
     (``backward_bands``)."""
     tile = cfg.tile_size
+    if tile > MASK_BITS:
+        raise ValueError(f"the rows blend's row masks hold {MASK_BITS} rows; tile_size is {tile}")
     band_rows = tile // bands
     log_alpha_min = math.log(cfg.alpha_min)
     fast_exp = fast_exp_func()
@@ -108,16 +114,15 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
     @ti.func
     def row_reached(rec, dy, x_first):
         """Whether any pixel of the row (pixel x in [x_first, x_first + tile), offset dy = my - y)
-        can pass the pair test alpha >= 1/255: the power along the row peaks at
-        dx = -b dy / a with -dy^2 (c - b^2/a) / 2, and must reach ln(1/255) - ln(opacity)."""
-        a, b = rec[R_A], rec[R_B]
-        peak = -0.5 * dy * dy * (rec[R_C] - b * b / a)
-        reached = False
-        if peak >= rec[R_FLOOR]:
-            half_width = ti.sqrt(2.0 * (peak - rec[R_FLOOR]) / a)
-            centre = rec[R_MX] + b * dy / a
-            reached = centre + half_width >= x_first and centre - half_width <= x_first + tile - 1
-        return reached
+        can pass the pair test alpha >= 1/255. Along the row the power peaks at dx = -b dy / a with
+        -dy^2 k / 2, k = c - b^2/a, and must reach the floor ln(1/255) - ln(opacity) - margin: so
+        dy^2 <= -2 floor / k, and where it does the ellipse spans centre +- sqrt((that - dy^2) k / a)
+        around centre = mx + b dy / a (pack_records stores -2 floor / k, b / a and k / a).
+        Branch-free, so that row_masks tests a tile's rows as vector lanes."""
+        dy2 = dy * dy
+        half_width = ti.sqrt(ti.max(rec[R_DY2_MAX] - dy2, 0.0) * rec[R_SPREAD])
+        centre = rec[R_MX] + rec[R_SLOPE] * dy
+        return (dy2 <= rec[R_DY2_MAX]) & (centre + half_width >= x_first) & (centre - half_width <= x_first + tile - 1)
 
     @ti.func
     def lane_alpha(rec, dx, dy):
@@ -137,13 +142,36 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
             m, con, opa, col = p_mean2d[slot, i], p_conic[slot, i], p_opacity[slot, i], p_color[slot, i]
             # alpha = opa G >= 1/255 needs power >= ln(1/255) - ln(opa), less binning's margin
             floor = cutoff_power(opa, log_alpha_min)
+            a, b, c = con[0], con[1], con[2]
+            k = c - b * b / a  # det / a > 0: the conic is positive definite
             nrm = ti.Vector([0.0, 0.0, 0.0])
             dst = 0.0
             if ti.static(geometry):
                 nrm = p_normal[slot, i]
                 dst = p_dist[slot, i]
-            records[slot, i] = ti.Vector([m[0], m[1], con[0], con[1], con[2], opa, floor, col[0], col[1], col[2],
+            records[slot, i] = ti.Vector([m[0], m[1], a, b, c, opa, -2.0 * floor / k, b / a, k / a,
+                                          col[0], col[1], col[2],
                                           nrm[0], nrm[1], nrm[2], dst])
+
+    @ti.kernel
+    def row_masks(slot: ti.i32, width: ti.i32, height: ti.i32, ids: ti.template(), ranges: ti.template(),
+                  records: ti.template(), masks: ti.template()):
+        """masks[slot, k]: bit r set when the Gaussian of intersection k reaches row r of its tile
+        (row_reached; rows below the image stay clear)."""
+        tiles_x = (width + tile - 1) // tile
+        n_tiles = tiles_x * ((height + tile - 1) // tile)
+        for i in range(spread_count(n_tiles)):  # tiles dealt round-robin: their lists differ in length
+            tid = spread(i, n_tiles)
+            if tid < n_tiles:
+                x0 = (tid % tiles_x) * tile
+                y0 = (tid // tiles_x) * tile
+                for k in range(ranges[slot, tid][0], ranges[slot, tid][1]):
+                    rec = records[slot, ids[slot, k]]
+                    mask = 0
+                    for row in range(tile):  # a loop for LLVM's loop vectoriser
+                        reached = row_reached(rec, rec[R_MY] - (y0 + row), x0) & (y0 + row < height)
+                        mask |= ti.select(reached, 1 << row, 0)
+                    masks[slot, k] = mask
 
     @ti.kernel
     def forward(
@@ -154,6 +182,7 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
         ids: ti.template(),
         ranges: ti.template(),
         records: ti.template(),
+        masks: ti.template(),
         out_color: ti.template(),
         out_alpha: ti.template(),
         out_normal: ti.template(),
@@ -184,9 +213,9 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
                     live = in_image
                     walked = lane_vector(end)
                     for k in range(start, end):
-                        rec = records[slot, ids[slot, k]]
-                        dy = rec[R_MY] - py
-                        if row_reached(rec, dy, x0):
+                        if (masks[slot, k] >> row) & 1:
+                            rec = records[slot, ids[slot, k]]
+                            dy = rec[R_MY] - py
                             n_live = 0
                             for lane in range(tile):  # a loop for LLVM's loop vectoriser (module docstring)
                                 alpha, G, keep = lane_alpha(rec, rec[R_MX] - (x0 + lane), dy)
@@ -230,6 +259,7 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
         ids: ti.template(),
         ranges: ti.template(),
         records: ti.template(),
+        masks: ti.template(),
         out_color: ti.template(),
         out_alpha: ti.template(),
         out_normal: ti.template(),
@@ -259,7 +289,8 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
                 for k in range(start, end):
                     sums[band, k] = ti.Vector([0.0 for _ in ti.static(range(GRAD_SIZE))])
                 for band_row in range(band_rows):
-                    py = y0 + band * band_rows + band_row
+                    row = band * band_rows + band_row
+                    py = y0 + row
                     if py < height:
                         g_col = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
                         g_nrm = ti.Matrix([[0.0 for _ in lanes] for _ in ti.static(range(3))])
@@ -286,9 +317,9 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
                         T = lane_vector(1.0)
                         F = lane_vector(0.0)
                         for k in range(start, row_end):
-                            rec = records[slot, ids[slot, k]]
-                            dy = rec[R_MY] - py
-                            if row_reached(rec, dy, x0):
+                            if (masks[slot, k] >> row) & 1:
+                                rec = records[slot, ids[slot, k]]
+                                dy = rec[R_MY] - py
                                 a, b, c, opa = rec[R_A], rec[R_B], rec[R_C], rec[R_OPA]
                                 # the pair's sums over the row's lanes
                                 sum_dp, sum_dp_dx, sum_dp_dx2, abs_x, abs_y, s_dst = 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
@@ -379,4 +410,4 @@ def row_blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True, ban
                 p_normal.grad[slot, g] += ti.Vector([s[G_NRM], s[G_NRM + 1], s[G_NRM + 2]])
                 p_dist.grad[slot, g] += s[G_DST]
 
-    return pack_records, forward, backward, scatter_gradients
+    return pack_records, row_masks, forward, backward, scatter_gradients
