@@ -13,6 +13,7 @@ for, not for a probe); ``Settings.describe()`` is the one line a tool prints abo
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import ctypes
 import ctypes.util
@@ -180,6 +181,11 @@ def init(arch: str | None = None, dtype: str | None = None, debug: bool = False)
         return _settings
     real = ti.f64 if dtype == "f64" else ti.f32
     resolved, reason = _start(arch, real, debug)
+    # Taichi writes its offline kernel cache when its program is finalized (ti.reset, or the
+    # program's destructor). At interpreter exit that destructor did not run in a default
+    # run_scene run (measured: an empty cache folder left behind, so every run compiled again),
+    # so the process finalizes Taichi itself, after the exit handlers registered later.
+    atexit.register(ti.reset)
     _skip_destroyed_trees()
     _settings = Settings(arch=resolved, dtype=dtype, debug=debug, requested=arch, reason=reason)
     return _settings

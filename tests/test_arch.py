@@ -41,3 +41,27 @@ def test_a_start_without_init_warns_and_names_the_defaults():
     counts, message = done.stdout.splitlines()[:2]
     assert counts == "1 f32 True"  # one warning, at the hidden start only
     assert "arch.init() was not called" in message and "on cpu" in message
+
+
+def test_the_kernel_cache_is_written_even_when_python_skips_destructors(tmp_path):
+    """A kernel compiled after arch.init() reaches the offline cache at exit, also when the
+    interpreter ends without destroying Taichi's program (os._exit after the exit handlers, as a
+    default run_scene run ended: its cache folder stayed empty and every run compiled again)."""
+    code = ("import atexit, os, taichi as ti\n"
+            "from dpgs_ti import arch\n"
+            "arch.init(arch='cpu')\n"
+            "@ti.kernel\n"
+            "def three() -> ti.i32:\n"
+            "    return 3\n"
+            "print(three())\n"
+            "atexit._run_exitfuncs()\n"
+            "os._exit(0)\n")
+    script = tmp_path / "kernel.py"  # Taichi reads a kernel's source from its file
+    script.write_text(code)
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    env = dict(os.environ, ENABLE_TAICHI_HEADER_PRINT="false", PYTHONPATH=str(ROOT),
+               TI_OFFLINE_CACHE_FILE_PATH=str(cache))
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "3", done.stderr
+    assert any(p.suffix == ".tic" for p in cache.iterdir()), sorted(p.name for p in cache.iterdir())
