@@ -149,7 +149,8 @@ class TileLists(FieldGroup):
 
     def __init__(self, n_tiles: int, capacity: int, slots: int = 2, chunks: int = 1):
         self.n_tiles, self.capacity, self.slots, self.chunks = int(n_tiles), int(capacity), int(slots), int(chunks)
-        self._allocate(((self.slots, self.capacity), {"ids": (None, ti.i32, False), "row_masks": (None, ti.i32, False)}),
+        self._allocate(((self.slots, self.capacity),
+                        {"ids": (None, ti.i32, False), "row_masks": (None, ti.i32, False)}),
                        ((self.slots, self.n_tiles), {"ranges": (2, ti.i32, False), "cursor": (None, ti.i32, False)}),
                        ((self.chunks, self.n_tiles), {"chunk_cursor": (None, ti.i32, False)}))
         self.counts = np.zeros(self.slots, dtype=np.int64)  # live entries per slot

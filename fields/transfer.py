@@ -2,8 +2,9 @@
 
 Taichi's ``to_numpy``/``from_numpy`` copy a whole field: a store allocated for 262 144 Gaussians
 holding 59 000 copied 4.4 times what it had, and its restore read every field once more only to
-learn its shape (about 0.8 s per densification at quick, docs/benchmark/speed/README.md, session
-16). These kernels copy ``n`` rows, one row per iteration of a parallel loop.
+learn its shape (with numpy's part, a densification step took 1.07-1.09 s there, 0.37-0.38 s with
+these: docs/benchmark/speed/README.md, session 16). These kernels copy ``n`` rows, one row per
+iteration of a parallel loop.
 Kept apart from the layouts: Taichi kernels cannot live in a module with postponed annotations.
 """
 

@@ -50,7 +50,8 @@ LOG2E = 1.4426950408889634
 
 # record layout (pack_records): mean2d, conic (a, b, c), opacity, the row test's constants
 # (row_reached), colour, normal, distance: 16 values, one 64-byte cache line in float32
-R_MX, R_MY, R_A, R_B, R_C, R_OPA, R_DY2_MAX, R_SLOPE, R_SPREAD, R_COL, R_NRM, R_DST = 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 12, 15
+R_MX, R_MY, R_A, R_B, R_C, R_OPA = 0, 1, 2, 3, 4, 5
+R_DY2_MAX, R_SLOPE, R_SPREAD, R_COL, R_NRM, R_DST = 6, 7, 8, 9, 12, 15
 RECORD_SIZE = 16
 # per-intersection gradient sums: colour, opacity, mean2d, conic, |d mean2d| (AbsGS), normal, distance
 G_COL, G_OPA, G_MEAN, G_CONIC, G_ABS, G_NRM, G_DST = 0, 3, 4, 6, 9, 11, 14
