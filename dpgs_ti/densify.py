@@ -134,9 +134,8 @@ def _kept_state(state: dict, rows: np.ndarray, replaced: dict, keep: np.ndarray)
     """``state`` (a store snapshot of n rows) followed by copies of ``rows`` with the parameters
     ``replaced`` ({name: (len(rows), ...)}: new centres and log scales), then only the rows where
     ``keep`` (n + len(rows),) is True; the copies' gradients and Adam moments, and every
-    statistic, are zero. Each array is gathered once, without building the grown one (at 59K
-    Gaussians with SH degree 3 a densification step 489 -> 382 ms: docs/benchmark/speed/README.md,
-    session 16)."""
+    statistic, are zero. Each array is gathered once, without building the grown one (59K
+    Gaussians, SH degree 3: 50 -> 21 ms, docs/benchmark/speed/README.md, session 16)."""
     n = len(keep) - len(rows)
     old, new = np.flatnonzero(keep[:n]), np.flatnonzero(keep[n:])
     kept = {}
