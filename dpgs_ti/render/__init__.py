@@ -135,12 +135,10 @@ class Renderer:
             old = self.tiles
             self.tiles = TileLists(self.max_tiles, cap, self.frames.slots, SCATTER_CHUNKS)
             # keep the other slots' lists (a reference view's backward may still need them)
-            ids = np.zeros((old.slots, cap), dtype=np.int32)
-            ids[:, : old.capacity] = old.ids.to_numpy()
-            self.tiles.ids.from_numpy(ids)
-            masks = np.zeros((old.slots, cap), dtype=np.int32)
-            masks[:, : old.capacity] = old.row_masks.to_numpy()
-            self.tiles.row_masks.from_numpy(masks)
+            for name in ("ids", "row_masks"):  # (slots, capacity) per list entry
+                entries = np.zeros((old.slots, cap), dtype=np.int32)
+                entries[:, : old.capacity] = getattr(old, name).to_numpy()
+                getattr(self.tiles, name).from_numpy(entries)
             self.tiles.ranges.from_numpy(old.ranges.to_numpy())
             self.tiles.cursor.from_numpy(old.cursor.to_numpy())
             self.tiles.chunk_cursor.from_numpy(old.chunk_cursor.to_numpy())  # the host path's positions
