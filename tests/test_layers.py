@@ -30,7 +30,7 @@ LAYERS = (
     ("mvs", ("dpgs_ti.mvs", "dpgs_ti.mvs.confidence", "dpgs_ti.mvs.edges",
              "dpgs_ti.mvs.fusion", "dpgs_ti.mvs.geometry", "dpgs_ti.mvs.neighbours", "dpgs_ti.mvs.patchmatch",
              "dpgs_ti.mvs.propagation", "dpgs_ti.mvs.view_priors", "dpgs_ti.normal_model")),
-    ("losses", ("dpgs_ti.losses", "dpgs_ti.losses.geometric", "dpgs_ti.losses.pgsr_multiview",
+    ("losses", ("dpgs_ti.losses", "dpgs_ti.losses.geometric", "dpgs_ti.losses.l1", "dpgs_ti.losses.pgsr_multiview",
                 "dpgs_ti.losses.photometric", "dpgs_ti.losses.scale_flattening")),
     ("train", ("dpgs_ti.train", "dpgs_ti.densify", "dpgs_ti.optim", "dpgs_ti.resolution")),
     ("mesh", ("dpgs_ti.mesh",)),

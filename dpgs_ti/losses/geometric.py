@@ -1,7 +1,7 @@
 """The geometric losses L_dp, L_ds and L_normal ([paper §3.1.2, §3.2, §3.3], [method §4.3-§4.5]).
 
 Each ``add_*`` adds ``weight * term`` to a 0-D loss field (needs_grad) through Taichi-
-differentiable kernels, so that inside one ``ti.ad.Tape`` the gradients land in
+differentiable kernels (L_normal's with a hand-written reverse pass), so that inside one ``ti.ad.Tape`` the gradients land in
 ``FrameBuffers.depth.grad`` (L_dp, L_ds) and ``FrameBuffers.normal.grad`` (L_normal) for the
 renderer's backward. Targets, masks and pairs come from the no-gradient stages run before the
 Tape (``DepthPropagation``, ``AbnormalEdges``). Normalisers are counted by kernels marked
@@ -12,6 +12,7 @@ import numpy as np
 import taichi as ti
 
 from dpgs_ti.camera import Camera
+from dpgs_ti.losses.l1 import l1_gradient
 from dpgs_ti.mvs.edges import AbnormalEdges
 from dpgs_ti.mvs.geometry import mat3, pixel_ray
 from dpgs_ti.mvs.view_priors import ViewPriors, check_view
@@ -100,6 +101,33 @@ def _normal_prior_l1(normal: ti.template(), alpha: ti.template(), rs: ti.i32, pr
             loss[None] += weight * (ti.abs(diff[0]) + ti.abs(diff[1]) + ti.abs(diff[2])) / (3 * ti.max(count[None], 1))
 
 
+@ti.kernel
+def _normal_prior_l1_backward(normal: ti.template(), alpha: ti.template(), rs: ti.i32, prior: ti.template(),
+                              view: ti.i32, height: ti.i32, width: ti.i32, min_alpha: float, count: ti.template(),
+                              weight: float, loss: ti.template()):
+    """The reverse of _normal_prior_l1 through u = N / |N| (dL/dN = (g - u (u . g)) / |N|), one
+    plain store per pixel: Taichi's adjoint added with atomics and took the sign through
+    ti.math.sign, 25 against 5.9 ms at 800x600 (docs/benchmark/speed/README.md, session 17)."""
+    g = loss.grad[None] * weight / (3 * ti.max(count[None], 1))
+    for y, x in ti.ndrange(height, width):
+        if _normal_is_supported(normal, alpha, rs, prior, view, y, x, min_alpha):
+            n = normal[rs, y, x]
+            inv_norm = 1.0 / n.norm()
+            u = n * inv_norm
+            g_u = l1_gradient(u - prior[view, y, x], g)
+            normal.grad[rs, y, x] = normal.grad[rs, y, x] + (g_u - u * u.dot(g_u)) * inv_norm
+
+
+@ti.ad.grad_replaced
+def _normal_prior_term(*args):
+    _normal_prior_l1(*args)
+
+
+@ti.ad.grad_for(_normal_prior_term)
+def _normal_prior_term_grad(*args):
+    _normal_prior_l1_backward(*args)
+
+
 class NormalPriorLoss:
     """loss += weight * L_normal, L_normal = mean over pixels with alpha > min_alpha and a prior (a
     zero prior vector marks a pixel without one) and over the 3 channels of |N/|N| - n_prior|, N = frame.normal[ref_slot] (camera frame); gradient into
@@ -115,5 +143,5 @@ class NormalPriorLoss:
         h, w = camera.height, camera.width
         self.count[None] = 0
         _count_supported(frame.normal, frame.alpha, ref_slot, priors.normal, view, h, w, self.min_alpha, self.count)
-        _normal_prior_l1(frame.normal, frame.alpha, ref_slot, priors.normal, view, h, w, self.min_alpha, self.count,
+        _normal_prior_term(frame.normal, frame.alpha, ref_slot, priors.normal, view, h, w, self.min_alpha, self.count,
                          weight, loss)

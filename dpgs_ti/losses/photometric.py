@@ -7,8 +7,8 @@ renderer's backward takes it.
 
 SSIM is 3DGS's: an 11x11 Gaussian window (sigma 1.5) applied with zero padding, C1 = 0.01^2,
 C2 = 0.03^2, averaged over pixels and channels. The window is separable and applied as a row pass
-and a column pass. The L1 term and the SSIM average are differentiated by Taichi's
-autodiff; the SSIM map itself has a hand-written backward (``ti.ad.grad_replaced``): Taichi's
+and a column pass. Both the SSIM map and the L1-and-average term have hand-written backwards
+(``ti.ad.grad_replaced``), each pixel's gradient one plain store. For the SSIM map Taichi's
 adjoint of a blur scatters every tap with an atomic add and ran 20x slower than the forward,
 while the adjoint of a correlation with a symmetric window is the same correlation, a gather:
 
@@ -25,6 +25,7 @@ import taichi as ti
 
 from dpgs_ti import arch
 from dpgs_ti.config import LossConfig
+from dpgs_ti.losses.l1 import l1_gradient
 
 
 def gaussian_window(size: int, sigma: float) -> np.ndarray:
@@ -169,6 +170,30 @@ def _add_rgb(
         loss[None] += inv_n * (l1_weight * l1 + dssim_weight * (3.0 - ssim[r, c]))
 
 
+@ti.kernel
+def _add_rgb_backward(
+    color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32, ssim: ti.template(),
+    l1_weight: float, dssim_weight: float, inv_n: float, loss: ti.template(),
+):
+    """The reverse of _add_rgb, one plain store per pixel and gradient (each pixel owns its
+    elements). Taichi's adjoint added with atomics and took the sign through ti.math.sign: 13.7
+    against 2.8 ms at 800x600 (docs/benchmark/speed/README.md, session 17)."""
+    g = loss.grad[None] * inv_n
+    for r, c in ti.ndrange(height, width):
+        color.grad[0, r, c] = color.grad[0, r, c] + l1_gradient(color[0, r, c] - gt[view, r, c], g * l1_weight)
+        ssim.grad[r, c] = ssim.grad[r, c] - g * dssim_weight
+
+
+@ti.ad.grad_replaced
+def _add_rgb_term(*args):
+    _add_rgb(*args)
+
+
+@ti.ad.grad_for(_add_rgb_term)
+def _add_rgb_term_grad(*args):
+    _add_rgb_backward(*args)
+
+
 # Reporting kernels are separate from the differentiated ones: the adjoint of a kernel replays its
 # forward statements, so an accumulation into a field without gradient would be counted twice.
 # They sum each image row into a local first: an atomic add per pixel into an element of ``sums``
@@ -274,7 +299,7 @@ class PhotometricLoss:
         height, width = self._view_size(view)
         self._last_view = view
         self._ssim_map(view, height, width)
-        _add_rgb(self.frames.color, self.gt, view, height, width, self.ssim,
+        _add_rgb_term(self.frames.color, self.gt, view, height, width, self.ssim,
                  weight * self.cfg.l1_weight, weight * self.cfg.dssim_weight, 1.0 / (3.0 * height * width),
                  loss)
 
