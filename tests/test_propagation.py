@@ -1,6 +1,8 @@
 """Normal-guided depth propagation and L_dp on analytic scenes, against the numpy twin in
 mvs_reference.py and central finite differences."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import taichi as ti
@@ -89,6 +91,24 @@ def test_propagation_does_not_cross_a_crease_of_the_prior(prop, anchors, plane):
     out = prop.run(plane.frame, anchors, priors, plane.cams[0], 0).to_numpy()
     assert out["mask"][:, : WIDTH // 2].sum() == 21 * 13  # the 21 x 21 square of 10 rings, cut at the crease
     assert not out["mask"][:, WIDTH // 2:].any()
+
+
+def test_other_priors_or_camera_give_what_a_fresh_propagation_gives(prop, anchors, plane):
+    """The factors a view's passes share are kept between runs: a run with other priors of the
+    same shape, or with the same view seen by another camera, must not reuse them."""
+    r0 = plane.renders[0]
+    tilted = r0["normal"] @ np.array([[1, 0, 0], [0, np.cos(0.5), -np.sin(0.5)], [0, np.sin(0.5), np.cos(0.5)]]).T
+    other_priors = ViewPriors([grey_image(r0)], [tilted])
+    wider = dataclasses.replace(plane.cams[0], fx=0.7 * plane.cams[0].fx)
+    anchors.from_numpy(sparse_anchors(step=6, phase=2).astype(np.int32))
+    for priors, cam in ((plane.priors, plane.cams[0]), (other_priors, plane.cams[0]), (other_priors, wider),
+                        (plane.priors, plane.cams[0])):
+        out = prop.run(plane.frame, anchors, priors, cam, 0, iterations=3).to_numpy()
+        fresh = DepthPropagation(HEIGHT, WIDTH, CFG).run(plane.frame, anchors, priors, cam, 0, iterations=3).to_numpy()
+        np.testing.assert_array_equal(out["mask"], fresh["mask"])
+        np.testing.assert_array_equal(out["depth"], fresh["depth"])
+    assert np.abs(out["depth"] - prop.run(plane.frame, anchors, other_priors, wider, 0, iterations=3)
+                  .to_numpy()["depth"]).max() > 1e-3  # the three inputs propagate differently
 
 
 def test_depth_propagation_loss_value_and_gradient(prop, anchors, plane):

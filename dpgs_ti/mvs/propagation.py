@@ -8,7 +8,14 @@ averaged; i joins the mask when one is accepted. Anchors keep their rendered dep
 rejected when the ray of i grazes the plane (|n_j . r_i| / |r_i| < grazing_cos) or when the priors
 of i and j disagree (n_i . n_j < normal_agreement_cos). The region grows by one 8-connected ring
 per iteration. No gradients: the output is the L_dp target.
+
+What depends on the prior alone (which neighbours may propose, and the dot products of the
+proposal) is computed once per view and kept (``_plane_factors``), so that a pass reads a
+neighbour's mask, depth and three factors: 10 passes at 800x600 took 30 % less
+(docs/benchmark/speed/README.md, session 17).
 """
+
+import weakref
 
 import numpy as np
 import taichi as ti
@@ -28,32 +35,55 @@ def _seed(depth: ti.template(), rs: ti.i32, anchors: ti.template(), height: ti.i
         out_depth[0, y, x] = depth[rs, y, x] * anchors[y, x]
 
 
+# the 8 neighbours (du, dv) of a pixel, bit k of a pixel's ``allowed`` mask for neighbour k
+NEIGHBOURS = tuple((k % 3 - 1, k // 3 - 1) for k in range(9) if k != 4)
+
+
 @ti.kernel
-def _propagate_once(prior: ti.template(), view: ti.i32, anchors: ti.template(), src: ti.i32, dst: ti.i32,
-                    K_inv: ti.math.mat3, height: ti.i32, width: ti.i32, grazing_cos: float, agreement_cos: float,
-                    reaverage: ti.i32, out_depth: ti.template(), out_mask: ti.template()):
+def _plane_factors(prior: ti.template(), view: ti.i32, K_inv: ti.math.mat3, height: ti.i32, width: ti.i32,
+                   grazing_cos: float, agreement_cos: float, factors: ti.template(), allowed: ti.template()):
+    """What the passes need of the prior, fixed for a view: per pixel j as a proposer,
+    factors = (n_j . r_j, n_j.x / fx, n_j.y / fy), so that for the pixel i = j - (du, dv)
+    n_j . r_i = f0 - du f1 - dv f2 (z = 1 rays are affine in the pixel); per pixel i, bit k of
+    ``allowed`` when neighbour k may propose (inside the image, not grazing, priors agreeing)."""
+    for y, x in ti.ndrange(height, width):
+        r_i = pixel_ray(K_inv, x, y)
+        n_i = prior[view, y, x]
+        factors[view, y, x] = ti.Vector([n_i.dot(r_i), n_i[0] * K_inv[0, 0], n_i[1] * K_inv[1, 1]])
+        bits = 0
+        for k in ti.static(range(8)):
+            u = x + NEIGHBOURS[k][0]
+            v = y + NEIGHBOURS[k][1]
+            if u >= 0 and u < width and v >= 0 and v < height:  # nested: Taichi's `and` evaluates all
+                n_j = prior[view, v, u]
+                if ti.abs(n_j.dot(r_i)) >= grazing_cos * r_i.norm() and n_i.dot(n_j) >= agreement_cos:
+                    bits |= 1 << k
+        allowed[view, y, x] = ti.cast(bits, ti.u8)
+
+
+@ti.kernel
+def _propagate_once(factors: ti.template(), allowed: ti.template(), view: ti.i32, anchors: ti.template(),
+                    src: ti.i32, dst: ti.i32, height: ti.i32, width: ti.i32, reaverage: ti.i32,
+                    out_depth: ti.template(), out_mask: ti.template()):
     for y, x in ti.ndrange(height, width):
         if anchors[y, x] != 0 and reaverage == 0:
             out_depth[dst, y, x] = out_depth[src, y, x]
             out_mask[dst, y, x] = 1
         else:
-            r_i = pixel_ray(K_inv, x, y)
-            n_i = prior[view, y, x]
+            bits = ti.cast(allowed[view, y, x], ti.i32)
             total = 0.0
             count = 0
-            for k in ti.static(range(9)):
-                if ti.static(k != 4):
-                    u = x + k % 3 - 1
-                    v = y + k // 3 - 1
-                    if u >= 0 and u < width and v >= 0 and v < height:  # nested: Taichi's `and` evaluates all
-                        n_j = prior[view, v, u]
-                        facing = n_j.dot(r_i)
-                        if out_mask[src, v, u] != 0 and ti.abs(facing) >= grazing_cos * r_i.norm() \
-                                and n_i.dot(n_j) >= agreement_cos:
-                            proposal = out_depth[src, v, u] * n_j.dot(pixel_ray(K_inv, u, v)) / facing
-                            if proposal > 0.0:
-                                total += proposal
-                                count += 1
+            for k in ti.static(range(8)):
+                du, dv = ti.static(NEIGHBOURS[k])
+                if (bits >> k) & 1:
+                    u, v = x + du, y + dv
+                    if out_mask[src, v, u] != 0:
+                        f = factors[view, v, u]
+                        # d_i = d_j (n_j . r_j) / (n_j . r_i)
+                        proposal = out_depth[src, v, u] * f[0] / (f[0] - du * f[1] - dv * f[2])
+                        if proposal > 0.0:
+                            total += proposal
+                            count += 1
             if count > 0:
                 out_depth[dst, y, x] = total / count
                 out_mask[dst, y, x] = 1
@@ -85,6 +115,12 @@ class DepthPropagation:
         self.n_supervised = ti.field(ti.i32, shape=())  # L_dp's normaliser (masked pixels with enough alpha)
         self.final = 0
         self.size = (0, 0)
+        # _plane_factors of each view, computed at the view's first run and kept: the priors do not
+        # change during a run, and recomputing them cost as much as four passes
+        # (docs/benchmark/speed/README.md, session 17); 13 bytes per pixel and view in float32
+        self._factors = self._allowed = None
+        self._factors_of = {}  # view -> (height, width, K) of the camera its factors were computed for
+        self._priors = lambda: None  # a weak reference to the ViewPriors they come from
 
     def run(self, frame, anchors, priors: ViewPriors, camera: Camera, view: int, ref_slot: int = 0,
             iterations: int | None = None):
@@ -104,14 +140,30 @@ class DepthPropagation:
         cfg = self.cfg
         if cfg.anchors not in ("keep", "reaverage"):
             raise ValueError(f"propagation.anchors must be 'keep' or 'reaverage', got {cfg.anchors!r}")
+        self._prepare_factors(priors, view, camera, K_inv)
         for t in range(iterations):
-            _propagate_once(priors.normal, view, anchors, t % 2, (t + 1) % 2, K_inv, h, w, cfg.grazing_cos,
-                            cfg.normal_agreement_cos, int(cfg.anchors == "reaverage"), self.depth, self.mask)
+            _propagate_once(self._factors, self._allowed, view, anchors, t % 2, (t + 1) % 2, h, w,
+                            int(cfg.anchors == "reaverage"), self.depth, self.mask)
         self.final = iterations % 2
         self.n_masked[None] = 0
         _count_masked(self.mask, self.final, h, w, self.n_masked)
         self.size = (h, w)
         return self
+
+    def _prepare_factors(self, priors: ViewPriors, view: int, camera: Camera, K_inv):
+        """Compute view ``view``'s _plane_factors unless they are those of these priors and camera."""
+        if self._priors() is not priors:
+            shape = (priors.n_views, self.height, self.width)
+            if self._factors is None or self._factors.shape != shape:
+                self._factors = ti.Vector.field(3, arch.settings().real, shape=shape)
+                self._allowed = ti.field(ti.u8, shape=shape)
+            self._priors = weakref.ref(priors)
+            self._factors_of = {}
+        key = (camera.height, camera.width, camera.K.tobytes())
+        if self._factors_of.get(view) != key:
+            _plane_factors(priors.normal, view, K_inv, camera.height, camera.width, self.cfg.grazing_cos,
+                           self.cfg.normal_agreement_cos, self._factors, self._allowed)
+            self._factors_of[view] = key
 
     def to_numpy(self) -> dict:
         """depth (H, W) float and mask (H, W) bool of the last run, cropped to its camera."""
