@@ -192,13 +192,42 @@ def blend_kernels(cfg: RasterConfig, geometry: bool, color: bool = True):
     return forward, backward
 
 
+@ti.func
+def _depth_ray(intrinsics, px, py):
+    return ti.Vector([(px - intrinsics[2]) / intrinsics[0], (py - intrinsics[3]) / intrinsics[1], 1.0])
+
+
 @ti.kernel
-def unbiased_depth(slot: ti.i32, width: ti.i32, height: ti.i32, intrinsics: ti.math.vec4, eps: float,
-                   normal: ti.template(), dist: ti.template(), depth: ti.template()):
-    """D = Dist / -(N . r + eps) with r = ((x - cx)/fx, (y - cy)/fy, 1): a z-depth (PGSR)."""
+def _unbiased_depth(slot: ti.i32, width: ti.i32, height: ti.i32, intrinsics: ti.math.vec4, eps: float,
+                    normal: ti.template(), dist: ti.template(), depth: ti.template()):
     for py, px in ti.ndrange(height, width):
-        r = ti.Vector([(px - intrinsics[2]) / intrinsics[0], (py - intrinsics[3]) / intrinsics[1], 1.0])
-        depth[slot, py, px] = dist[slot, py, px] / -(normal[slot, py, px].dot(r) + eps)
+        depth[slot, py, px] = dist[slot, py, px] / -(normal[slot, py, px].dot(_depth_ray(intrinsics, px, py)) + eps)
+
+
+@ti.kernel
+def _unbiased_depth_backward(slot: ti.i32, width: ti.i32, height: ti.i32, intrinsics: ti.math.vec4, eps: float,
+                             normal: ti.template(), dist: ti.template(), depth: ti.template()):
+    """With s = N . r + eps and D = -Dist / s: dD/dDist = -1 / s, dD/dN = Dist r / s^2. One plain
+    store per pixel and buffer: Taichi's adjoint adds with atomics (5.9 against 3.1 ms at 800x600,
+    docs/benchmark/speed/README.md, session 17)."""
+    for py, px in ti.ndrange(height, width):
+        r = _depth_ray(intrinsics, px, py)
+        g_over_s = depth.grad[slot, py, px] / (normal[slot, py, px].dot(r) + eps)
+        dist.grad[slot, py, px] = dist.grad[slot, py, px] - g_over_s
+        normal.grad[slot, py, px] = normal.grad[slot, py, px] - depth[slot, py, px] * g_over_s * r
+
+
+@ti.ad.grad_replaced
+def unbiased_depth(slot, width, height, intrinsics, eps, normal, dist, depth):
+    """depth[slot] = D = Dist / -(N . r + eps) per pixel with r = ((x - cx)/fx, (y - cy)/fy, 1): a
+    z-depth (PGSR); intrinsics (fx, fy, cx, cy). Differentiable inside ti.ad.Tape (its reverse pass
+    by hand)."""
+    _unbiased_depth(slot, width, height, intrinsics, eps, normal, dist, depth)
+
+
+@ti.ad.grad_for(unbiased_depth)
+def _unbiased_depth_grad(slot, width, height, intrinsics, eps, normal, dist, depth):
+    _unbiased_depth_backward(slot, width, height, intrinsics, eps, normal, dist, depth)
 
 
 @ti.kernel
