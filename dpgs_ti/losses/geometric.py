@@ -1,7 +1,7 @@
 """The geometric losses L_dp, L_ds and L_normal ([paper §3.1.2, §3.2, §3.3], [method §4.3-§4.5]).
 
 Each ``add_*`` adds ``weight * term`` to a 0-D loss field (needs_grad) through Taichi-
-differentiable kernels (L_normal's with a hand-written reverse pass), so that inside one ``ti.ad.Tape`` the gradients land in
+differentiable kernels (L_dp's and L_normal's with hand-written reverse passes), so that inside one ``ti.ad.Tape`` the gradients land in
 ``FrameBuffers.depth.grad`` (L_dp, L_ds) and ``FrameBuffers.normal.grad`` (L_normal) for the
 renderer's backward. Targets, masks and pairs come from the no-gradient stages run before the
 Tape (``DepthPropagation``, ``AbnormalEdges``). Normalisers are counted by kernels marked
@@ -37,6 +37,27 @@ def _depth_propagation_l1(depth: ti.template(), alpha: ti.template(), rs: ti.i32
             loss[None] += weight * ti.abs(depth[rs, y, x] - target[ts, y, x]) / ti.max(count[None], 1)
 
 
+@ti.kernel
+def _depth_propagation_l1_backward(depth: ti.template(), alpha: ti.template(), rs: ti.i32, target: ti.template(),
+                                   mask: ti.template(), ts: ti.i32, min_alpha: float, count: ti.template(),
+                                   height: ti.i32, width: ti.i32, weight: float, loss: ti.template()):
+    """The reverse of _depth_propagation_l1, one plain store per pixel (as _normal_prior_l1_backward)."""
+    g = loss.grad[None] * weight / ti.max(count[None], 1)
+    for y, x in ti.ndrange(height, width):
+        if mask[ts, y, x] != 0 and alpha[rs, y, x] > min_alpha:
+            depth.grad[rs, y, x] = depth.grad[rs, y, x] + l1_gradient(depth[rs, y, x] - target[ts, y, x], g)
+
+
+@ti.ad.grad_replaced
+def _depth_propagation_term(*args):
+    _depth_propagation_l1(*args)
+
+
+@ti.ad.grad_for(_depth_propagation_term)
+def _depth_propagation_term_grad(*args):
+    _depth_propagation_l1_backward(*args)
+
+
 def add_depth_propagation_loss(frame, prop: DepthPropagation, loss, weight: float = 1.0, ref_slot: int = 0,
                                min_alpha: float = 0.0):
     """loss += weight * L_dp, L_dp = sum_S |D - d_hat| / max(sum S, 1) (scene units) with D =
@@ -45,7 +66,7 @@ def add_depth_propagation_loss(frame, prop: DepthPropagation, loss, weight: floa
     h, w = prop.size
     prop.n_supervised[None] = 0
     _count_supervised(frame.alpha, ref_slot, prop.mask, prop.final, min_alpha, h, w, prop.n_supervised)
-    _depth_propagation_l1(frame.depth, frame.alpha, ref_slot, prop.depth, prop.mask, prop.final, min_alpha,
+    _depth_propagation_term(frame.depth, frame.alpha, ref_slot, prop.depth, prop.mask, prop.final, min_alpha,
                           prop.n_supervised, h, w, weight, loss)
 
 
