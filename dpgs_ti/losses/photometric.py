@@ -146,7 +146,9 @@ def _ssim_backward_columns(
     color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32, taps: ti.template(),
     g_mu: ti.template(), g_sxx: ti.template(), g_sxy: ti.template(),
 ):
-    """Column pass of the gather, then dL/dx = A + 2 x B + y C into the colour gradient."""
+    """Column pass of the gather, then dL/dx = A + 2 x B + y C into the colour gradient (a plain
+    store: each pixel owns its element, and Taichi's ``+=`` on a field is an atomic add, 17.1
+    against 14.1 ms at 800x600, docs/benchmark/speed/README.md, session 17)."""
     for r, c in ti.ndrange(height, width):
         a, b, e = _zero3(), _zero3(), _zero3()
         for k in ti.static(range(taps.shape[0])):
@@ -156,7 +158,7 @@ def _ssim_backward_columns(
                 a += w * g_mu[rr, c]
                 b += w * g_sxx[rr, c]
                 e += w * g_sxy[rr, c]
-        color.grad[0, r, c] += a + 2.0 * color[0, r, c] * b + gt[view, r, c] * e
+        color.grad[0, r, c] = color.grad[0, r, c] + a + 2.0 * color[0, r, c] * b + gt[view, r, c] * e
 
 
 @ti.kernel
