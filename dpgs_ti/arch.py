@@ -166,6 +166,22 @@ def clear_gradients_except(tree_ids: set):
             visit(snode.SNode(prog.get_snode_root(i)))
 
 
+def with_reverse(forward, backward):
+    """A function that runs kernel ``forward(*args)`` and that ``ti.ad.Tape`` records with
+    ``backward(*args)`` as its reverse pass (a hand-written adjoint kernel taking the same arguments,
+    used where Taichi's own adjoint is slow: it adds every gradient with an atomic)."""
+
+    @ti.ad.grad_replaced
+    def call(*args):
+        forward(*args)
+
+    @ti.ad.grad_for(call)
+    def reverse(*args):
+        backward(*args)
+
+    return call
+
+
 def init(arch: str | None = None, dtype: str | None = None, debug: bool = False) -> Settings:
     """Start Taichi once for the process and return the settings in force."""
     global _settings

@@ -11,6 +11,7 @@ Tape (``DepthPropagation``, ``AbnormalEdges``). Normalisers are counted by kerne
 import numpy as np
 import taichi as ti
 
+from dpgs_ti import arch
 from dpgs_ti.camera import Camera
 from dpgs_ti.losses.l1 import l1_gradient
 from dpgs_ti.mvs.edges import AbnormalEdges
@@ -48,14 +49,7 @@ def _depth_propagation_l1_backward(depth: ti.template(), alpha: ti.template(), r
             depth.grad[rs, y, x] = depth.grad[rs, y, x] + l1_gradient(depth[rs, y, x] - target[ts, y, x], g)
 
 
-@ti.ad.grad_replaced
-def _depth_propagation_term(*args):
-    _depth_propagation_l1(*args)
-
-
-@ti.ad.grad_for(_depth_propagation_term)
-def _depth_propagation_term_grad(*args):
-    _depth_propagation_l1_backward(*args)
+_depth_propagation_term = arch.with_reverse(_depth_propagation_l1, _depth_propagation_l1_backward)
 
 
 def add_depth_propagation_loss(frame, prop: DepthPropagation, loss, weight: float = 1.0, ref_slot: int = 0,
@@ -139,14 +133,7 @@ def _normal_prior_l1_backward(normal: ti.template(), alpha: ti.template(), rs: t
             normal.grad[rs, y, x] = normal.grad[rs, y, x] + (g_u - u * u.dot(g_u)) * inv_norm
 
 
-@ti.ad.grad_replaced
-def _normal_prior_term(*args):
-    _normal_prior_l1(*args)
-
-
-@ti.ad.grad_for(_normal_prior_term)
-def _normal_prior_term_grad(*args):
-    _normal_prior_l1_backward(*args)
+_normal_prior_term = arch.with_reverse(_normal_prior_l1, _normal_prior_l1_backward)
 
 
 class NormalPriorLoss:

@@ -186,14 +186,7 @@ def _add_rgb_backward(
         ssim.grad[r, c] = ssim.grad[r, c] - g * dssim_weight
 
 
-@ti.ad.grad_replaced
-def _add_rgb_term(*args):
-    _add_rgb(*args)
-
-
-@ti.ad.grad_for(_add_rgb_term)
-def _add_rgb_term_grad(*args):
-    _add_rgb_backward(*args)
+_add_rgb_term = arch.with_reverse(_add_rgb, _add_rgb_backward)
 
 
 # Reporting kernels are separate from the differentiated ones: the adjoint of a kernel replays its

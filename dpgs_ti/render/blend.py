@@ -20,6 +20,7 @@ import math
 
 import taichi as ti
 
+from dpgs_ti import arch
 from dpgs_ti.config import RasterConfig
 
 
@@ -200,6 +201,8 @@ def _depth_ray(intrinsics, px, py):
 @ti.kernel
 def _unbiased_depth(slot: ti.i32, width: ti.i32, height: ti.i32, intrinsics: ti.math.vec4, eps: float,
                     normal: ti.template(), dist: ti.template(), depth: ti.template()):
+    """depth[slot] = D = Dist / -(N . r + eps) per pixel with r = ((x - cx)/fx, (y - cy)/fy, 1): a
+    z-depth (PGSR); intrinsics (fx, fy, cx, cy)."""
     for py, px in ti.ndrange(height, width):
         depth[slot, py, px] = dist[slot, py, px] / -(normal[slot, py, px].dot(_depth_ray(intrinsics, px, py)) + eps)
 
@@ -217,17 +220,8 @@ def _unbiased_depth_backward(slot: ti.i32, width: ti.i32, height: ti.i32, intrin
         normal.grad[slot, py, px] = normal.grad[slot, py, px] - depth[slot, py, px] * g_over_s * r
 
 
-@ti.ad.grad_replaced
-def unbiased_depth(slot, width, height, intrinsics, eps, normal, dist, depth):
-    """depth[slot] = D = Dist / -(N . r + eps) per pixel with r = ((x - cx)/fx, (y - cy)/fy, 1): a
-    z-depth (PGSR); intrinsics (fx, fy, cx, cy). Differentiable inside ti.ad.Tape (its reverse pass
-    by hand)."""
-    _unbiased_depth(slot, width, height, intrinsics, eps, normal, dist, depth)
-
-
-@ti.ad.grad_for(unbiased_depth)
-def _unbiased_depth_grad(slot, width, height, intrinsics, eps, normal, dist, depth):
-    _unbiased_depth_backward(slot, width, height, intrinsics, eps, normal, dist, depth)
+# depth[slot] from the blended planes, differentiable inside ti.ad.Tape (its reverse pass by hand)
+unbiased_depth = arch.with_reverse(_unbiased_depth, _unbiased_depth_backward)
 
 
 @ti.kernel
