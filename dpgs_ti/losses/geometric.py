@@ -1,11 +1,12 @@
 """The geometric losses L_dp, L_ds and L_normal ([paper §3.1.2, §3.2, §3.3], [method §4.3-§4.5]).
 
 Each ``add_*`` adds ``weight * term`` to a 0-D loss field (needs_grad) through Taichi-
-differentiable kernels (L_dp's and L_normal's with hand-written reverse passes), so that inside one ``ti.ad.Tape`` the gradients land in
-``FrameBuffers.depth.grad`` (L_dp, L_ds) and ``FrameBuffers.normal.grad`` (L_normal) for the
-renderer's backward. Targets, masks and pairs come from the no-gradient stages run before the
-Tape (``DepthPropagation``, ``AbnormalEdges``). Normalisers are counted by kernels marked
-``ti.ad.no_grad``, so the functions are safe inside the Tape.
+differentiable kernels (L_dp's and L_normal's with hand-written reverse passes), so that inside
+one ``ti.ad.Tape`` the gradients land in ``FrameBuffers.depth.grad`` (L_dp, L_ds) and
+``FrameBuffers.normal.grad`` (L_normal) for the renderer's backward. Targets, masks and pairs
+come from the no-gradient stages run before the Tape (``DepthPropagation``, ``AbnormalEdges``).
+Normalisers are counted by kernels marked ``ti.ad.no_grad``, so the functions are safe inside
+the Tape.
 """
 
 import numpy as np
@@ -61,7 +62,7 @@ def add_depth_propagation_loss(frame, prop: DepthPropagation, loss, weight: floa
     prop.n_supervised[None] = 0
     _count_supervised(frame.alpha, ref_slot, prop.mask, prop.final, min_alpha, h, w, prop.n_supervised)
     _depth_propagation_term(frame.depth, frame.alpha, ref_slot, prop.depth, prop.mask, prop.final, min_alpha,
-                          prop.n_supervised, h, w, weight, loss)
+                            prop.n_supervised, h, w, weight, loss)
 
 
 @ti.kernel
@@ -122,7 +123,7 @@ def _normal_prior_l1_backward(normal: ti.template(), alpha: ti.template(), rs: t
                               weight: float, loss: ti.template()):
     """The reverse of _normal_prior_l1 through u = N / |N| (dL/dN = (g - u (u . g)) / |N|), one
     plain store per pixel: Taichi's adjoint added with atomics and took the sign through
-    ti.math.sign, 25 against 5.9 ms at 800x600 (docs/benchmark/speed/README.md, session 17)."""
+    ti.math.sign, 25.8 against 5.9 ms at 800x600 (docs/benchmark/speed/README.md, session 17)."""
     g = loss.grad[None] * weight / (3 * ti.max(count[None], 1))
     for y, x in ti.ndrange(height, width):
         if _normal_is_supported(normal, alpha, rs, prior, view, y, x, min_alpha):
@@ -151,5 +152,5 @@ class NormalPriorLoss:
         h, w = camera.height, camera.width
         self.count[None] = 0
         _count_supported(frame.normal, frame.alpha, ref_slot, priors.normal, view, h, w, self.min_alpha, self.count)
-        _normal_prior_term(frame.normal, frame.alpha, ref_slot, priors.normal, view, h, w, self.min_alpha, self.count,
-                         weight, loss)
+        _normal_prior_term(frame.normal, frame.alpha, ref_slot, priors.normal, view, h, w, self.min_alpha,
+                           self.count, weight, loss)

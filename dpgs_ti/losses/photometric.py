@@ -148,7 +148,7 @@ def _ssim_backward_columns(
 ):
     """Column pass of the gather, then dL/dx = A + 2 x B + y C into the colour gradient (a plain
     store: each pixel owns its element, and Taichi's ``+=`` on a field is an atomic add, 17.1
-    against 14.1 ms at 800x600, docs/benchmark/speed/README.md, session 17)."""
+    against 14.2 ms at 800x600, docs/benchmark/speed/README.md, session 17)."""
     for r, c in ti.ndrange(height, width):
         a, b, e = _zero3(), _zero3(), _zero3()
         for k in ti.static(range(taps.shape[0])):
@@ -178,7 +178,7 @@ def _add_rgb_backward(
     l1_weight: float, dssim_weight: float, inv_n: float, loss: ti.template(),
 ):
     """The reverse of _add_rgb, one plain store per pixel and gradient (each pixel owns its
-    elements). Taichi's adjoint added with atomics and took the sign through ti.math.sign: 13.7
+    elements). Taichi's adjoint added with atomics and took the sign through ti.math.sign: 13.9
     against 2.8 ms at 800x600 (docs/benchmark/speed/README.md, session 17)."""
     g = loss.grad[None] * inv_n
     for r, c in ti.ndrange(height, width):
@@ -295,8 +295,8 @@ class PhotometricLoss:
         self._last_view = view
         self._ssim_map(view, height, width)
         _add_rgb_term(self.frames.color, self.gt, view, height, width, self.ssim,
-                 weight * self.cfg.l1_weight, weight * self.cfg.dssim_weight, 1.0 / (3.0 * height * width),
-                 loss)
+                      weight * self.cfg.l1_weight, weight * self.cfg.dssim_weight, 1.0 / (3.0 * height * width),
+                      loss)
 
     def last_terms(self) -> dict:
         """{"l1": mean |x - y|, "ssim": mean SSIM} (floats) of the last ``add_rgb``'s view and the

@@ -58,7 +58,7 @@ def _plane_factors(prior: ti.template(), view: ti.i32, K_inv: ti.math.mat3, heig
                 n_j = prior[view, v, u]
                 if ti.abs(n_j.dot(r_i)) >= grazing_cos * r_i.norm() and n_i.dot(n_j) >= agreement_cos:
                     bits |= 1 << k
-        allowed[view, y, x] = ti.cast(bits, ti.u8)
+        allowed[view, y, x] = bits
 
 
 @ti.kernel
@@ -70,7 +70,7 @@ def _propagate_once(factors: ti.template(), allowed: ti.template(), view: ti.i32
             out_depth[dst, y, x] = out_depth[src, y, x]
             out_mask[dst, y, x] = 1
         else:
-            bits = ti.cast(allowed[view, y, x], ti.i32)
+            bits = allowed[view, y, x]
             total = 0.0
             count = 0
             for k in ti.static(range(8)):
@@ -117,7 +117,7 @@ class DepthPropagation:
         self.size = (0, 0)
         # _plane_factors of each view, computed at the view's first run and kept: the priors do not
         # change during a run, and recomputing them cost as much as four passes
-        # (docs/benchmark/speed/README.md, session 17); 13 bytes per pixel and view in float32
+        # (docs/benchmark/speed/README.md, session 17); 16 bytes per pixel and view in float32
         self._factors = self._allowed = None
         self._factors_of = {}  # view -> (height, width, K) of the camera its factors were computed for
         self._priors = lambda: None  # a weak reference to the ViewPriors they come from
@@ -156,7 +156,7 @@ class DepthPropagation:
             shape = (priors.n_views, self.height, self.width)
             if self._factors is None or self._factors.shape != shape:
                 self._factors = ti.Vector.field(3, arch.settings().real, shape=shape)
-                self._allowed = ti.field(ti.u8, shape=shape)
+                self._allowed = ti.field(ti.i32, shape=shape)
             self._priors = weakref.ref(priors)
             self._factors_of = {}
         key = (camera.height, camera.width, camera.K.tobytes())

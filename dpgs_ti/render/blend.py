@@ -211,7 +211,7 @@ def _unbiased_depth(slot: ti.i32, width: ti.i32, height: ti.i32, intrinsics: ti.
 def _unbiased_depth_backward(slot: ti.i32, width: ti.i32, height: ti.i32, intrinsics: ti.math.vec4, eps: float,
                              normal: ti.template(), dist: ti.template(), depth: ti.template()):
     """With s = N . r + eps and D = -Dist / s: dD/dDist = -1 / s, dD/dN = Dist r / s^2. One plain
-    store per pixel and buffer: Taichi's adjoint adds with atomics (5.9 against 3.1 ms at 800x600,
+    store per pixel and buffer: Taichi's adjoint adds with atomics (5.9 against 3.2 ms at 800x600,
     docs/benchmark/speed/README.md, session 17)."""
     for py, px in ti.ndrange(height, width):
         r = _depth_ray(intrinsics, px, py)
