@@ -26,6 +26,10 @@ def test_gpu_check_dry_run_writes_every_result(tmp_path):
     assert train["preset"] == "small" and train["iteration_ms"] > 0 and train["gaussians"] > 0
     assert {"render", "render_neighbour", "confidence", "propagation", "edges", "losses", "backward",
             "optimizer"} <= set(train["stages"])
+    kernels = train["kernel_ms"]  # --kernel-times: the rows blend's forward runs twice per iteration
+    forward = [entry for name, entry in kernels.items() if name.endswith("row_blend_kernels.<locals>.forward")]
+    assert len(forward) == 1 and forward[0]["calls"] == 2 and forward[0]["ms"] > 0
+    assert 0 < sum(entry["ms"] for entry in kernels.values()) <= train["kernel_times_iteration_ms"]
 
 
 def test_gpu_check_refuses_a_missing_output_folder_argument():

@@ -1,7 +1,7 @@
 """Benchmark of whole training iterations, every loss term on, split into stages.
 
     python tools/bench_train.py --preset quick|paper [--runs 20] [--gaussians N] [--json] [--arch cpu]
-    python tools/bench_train.py --run RUN_FOLDER [--runs 5] [--json]
+    python tools/bench_train.py --run RUN_FOLDER [--runs 5] [--json] [--kernel-times]
 
 The synthetic scene ``textured_object`` (generated once at the preset's resolution under
 --scene-dir) is trained on DTU views 22, 25, 28 with its own normal prior, each iteration with one
@@ -27,8 +27,11 @@ of cores it keeps busy). ``iteration_ms`` is the median wall time of the unsynch
 iterations that follow the profiled ones; ``compile_s`` the first iteration's excess over that
 median. --kernels adds ``compile_kernels_cpu_s``: the CPU seconds of each kernel's calls that took
 over half a second while the Trainer was built and ran its first iteration (compiling, nearly all
-of it; Taichi's reverse-mode kernels end in ``.grad``), largest first. The last line of
-output is one JSON object (--json: only that line).
+of it; Taichi's reverse-mode kernels end in ``.grad``), largest first. --kernel-times runs --runs
+more iterations with a device sync before and after every kernel call and adds ``kernel_ms``
+{kernel: {ms, calls} per iteration}, largest first, over every iteration of that phase (those that
+densified, ``kernel_times_densifications``, included), and ``kernel_times_iteration_ms``, the
+mean wall time of those iterations (the kernels' sum is part of it). The last line of output is one JSON object (--json: only that line).
 """
 
 import argparse
@@ -90,30 +93,64 @@ def trained_run(folder, changes: dict):
     return scene, override(config.train, changes), run.checkpoint
 
 
+def kernel_name(kernel) -> str:
+    """module:qualname of a Taichi kernel, ``.grad`` appended for its reverse-mode version."""
+    from taichi.lang import kernel_impl
+
+    grad = "" if kernel.autodiff_mode == kernel_impl.AutodiffMode.NONE else ".grad"
+    return f"{kernel.func.__module__.rsplit('.', 1)[-1]}:{kernel.func.__qualname__}{grad}"
+
+
 @contextlib.contextmanager
-def kernel_call_cpu_seconds(record: dict, at_least: float = 0.5):
-    """Add to ``record`` {kernel name: CPU seconds} every Taichi kernel call that takes at least
-    ``at_least`` s of process CPU (a first call: compiling) while the block runs."""
+def each_kernel_call(observe):
+    """While the block runs, every Taichi kernel call goes through ``observe(kernel, call)``, which
+    must call ``call()`` (the kernel's own call) and return its result."""
     from taichi.lang import kernel_impl
 
     call = kernel_impl.Kernel.__call__
 
-    def timed(self, *args, **kwargs):
+    def observed(self, *args, **kwargs):
+        return observe(self, lambda: call(self, *args, **kwargs))
+
+    kernel_impl.Kernel.__call__ = observed
+    try:
+        yield
+    finally:
+        kernel_impl.Kernel.__call__ = call
+
+
+def kernel_call_cpu_seconds(record: dict, at_least: float = 0.5):
+    """Add to ``record`` {kernel name: CPU seconds} every Taichi kernel call that takes at least
+    ``at_least`` s of process CPU (a first call: compiling) while the block runs."""
+
+    def observe(kernel, call):
         t0 = time.process_time()
         try:
-            return call(self, *args, **kwargs)
+            return call()
         finally:
             spent = time.process_time() - t0
             if spent >= at_least:
-                grad = "" if self.autodiff_mode == kernel_impl.AutodiffMode.NONE else ".grad"
-                name = f"{self.func.__module__.rsplit('.', 1)[-1]}:{self.func.__qualname__}{grad}"
+                name = kernel_name(kernel)
                 record[name] = record.get(name, 0.0) + spent
 
-    kernel_impl.Kernel.__call__ = timed
-    try:
-        yield record
-    finally:
-        kernel_impl.Kernel.__call__ = call
+    return each_kernel_call(observe)
+
+
+def kernel_wall_seconds(record: dict, ti):
+    """Add to ``record`` {kernel name: [wall seconds, calls]} every Taichi kernel call while the
+    block runs, each between two device syncs (so that the time is the kernel's own)."""
+
+    def observe(kernel, call):
+        ti.sync()
+        t0 = time.perf_counter()
+        result = call()
+        ti.sync()
+        entry = record.setdefault(kernel_name(kernel), [0.0, 0])
+        entry[0] += time.perf_counter() - t0
+        entry[1] += 1
+        return result
+
+    return each_kernel_call(observe)
 
 
 def main():
@@ -130,6 +167,8 @@ def main():
                              "raster.tile_cull=rect to time the previous tile lists); repeatable")
     parser.add_argument("--kernels", action="store_true",
                         help="also report the CPU seconds of each kernel's compile (first call)")
+    parser.add_argument("--kernel-times", action="store_true",
+                        help="also time every kernel call (synced) over --runs more iterations")
     parser.add_argument("--json", action="store_true", help="print only the JSON line")
     args = parser.parse_args()
     if args.runs < 1:
@@ -208,6 +247,10 @@ def main():
     plain, densify_runs = run(args.runs)
     densified += densify_runs
     iteration = statistics.median(plain)
+    kernel_calls = {}
+    if args.kernel_times:
+        with kernel_wall_seconds(kernel_calls, ti):
+            synced, synced_densifying = run(args.runs)
     report = dict(
         preset=None if args.run else args.preset, run=args.run,
         settings=dict(parse_setting(t) for t in args.settings), width=width, height=height,
@@ -220,6 +263,12 @@ def main():
     )
     if args.kernels:
         report["compile_kernels_cpu_s"] = dict(sorted(kernels.items(), key=lambda kv: -kv[1]))
+    if args.kernel_times:
+        per_iteration = len(synced) + len(synced_densifying)
+        report["kernel_times_iteration_ms"] = 1e3 * (sum(synced) + sum(synced_densifying)) / per_iteration
+        report["kernel_times_densifications"] = len(synced_densifying)
+        report["kernel_ms"] = {name: dict(ms=1e3 * seconds / per_iteration, calls=calls / per_iteration)
+                               for name, (seconds, calls) in sorted(kernel_calls.items(), key=lambda kv: -kv[1][0])}
     if not args.json:
         print(f"{'stage':<20}{'ms':>9}{'cores':>7}")
         for k, v in stages.items():
@@ -230,6 +279,8 @@ def main():
               f"{report['gaussians']} Gaussians, load average {report['load_average']:.1f}")
         for name, seconds in report.get("compile_kernels_cpu_s", {}).items():
             print(f"  compile {seconds:6.1f} s CPU  {name}")
+        for name, entry in report.get("kernel_ms", {}).items():
+            print(f"  {entry['ms']:8.2f} ms {entry['calls']:5.1f}x  {name}")
     print(json.dumps(report))
 
 

@@ -66,7 +66,8 @@ echo "== bench_render" >&2
 python tools/bench_render.py --arch "$arch" --json "${render_args[@]}" | tail -n 1 >"$out/bench_render.json"
 for preset in "${presets[@]}"; do
   echo "== bench_train --preset $preset" >&2
-  python tools/bench_train.py --arch "$arch" --preset "$preset" --json --scene-dir "$work/scenes" "${train_args[@]}" \
+  python tools/bench_train.py --arch "$arch" --preset "$preset" --json --kernel-times --scene-dir "$work/scenes" \
+    "${train_args[@]}" \
     | tail -n 1 >"$out/bench_train_$preset.json"
 done
 
