@@ -7,7 +7,9 @@ renderer's backward takes it.
 
 SSIM is 3DGS's: an 11x11 Gaussian window (sigma 1.5) applied with zero padding, C1 = 0.01^2,
 C2 = 0.03^2, averaged over pixels and channels. The window is separable and applied as a row pass
-and a column pass. Both the SSIM map and the L1-and-average term have hand-written backwards
+and a column pass. The ground truth's own moments (mu_y and var_y = G * y^2 - mu_y^2) do not change
+during a run: they are computed once per view when the loss is built, so that each iteration blurs
+three quantities of the render (x, x^2, xy) instead of five. Both the SSIM map and the L1-and-average term have hand-written backwards
 (``ti.ad.grad_replaced``), each pixel's gradient one plain store. For the SSIM map Taichi's
 adjoint of a blur scatters every tap with an atomic add and ran 20x slower than the forward,
 while the adjoint of a correlation with a symmetric window is the same correlation, a gather:
@@ -51,8 +53,8 @@ CPU_SEGMENT = 16
 
 @ti.func
 def _blur_row_pixel(color, gt, view, r, c, width, taps: ti.template(), checked: ti.template()):
-    """Row taps of x, y, x^2, y^2, xy at (r, c); ``checked``: skip the taps outside the row."""
-    sx, sy, sxx, syy, sxy = _zero3(), _zero3(), _zero3(), _zero3(), _zero3()
+    """Row taps of x, x^2, xy at (r, c); ``checked``: skip the taps outside the row."""
+    sx, sxx, sxy = _zero3(), _zero3(), _zero3()
     for k in ti.static(range(taps.shape[0])):
         cc = c + k - taps.shape[0] // 2
         inside = True
@@ -61,60 +63,77 @@ def _blur_row_pixel(color, gt, view, r, c, width, taps: ti.template(), checked: 
         if inside:
             w = taps[k]
             x = color[0, r, cc]
-            y = gt[view, r, cc]
             sx += w * x
-            sy += w * y
             sxx += w * x * x
-            syy += w * y * y
-            sxy += w * x * y
-    return sx, sy, sxx, syy, sxy
+            sxy += w * x * gt[view, r, cc]
+    return sx, sxx, sxy
 
 
 @ti.kernel
 def _blur_rows(
     color: ti.template(), gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32, taps: ti.template(),
-    bx: ti.template(), by: ti.template(), bxx: ti.template(), byy: ti.template(), bxy: ti.template(),
-    segment: ti.template(),
+    bx: ti.template(), bxx: ti.template(), bxy: ti.template(), segment: ti.template(),
 ):
-    """Row pass over x, y, x^2, y^2, xy (x = render of slot 0, y = ground truth of ``view``), one
-    task per ``segment`` columns of a row."""
+    """Row pass over x, x^2, xy (x = render of slot 0, y = ground truth of ``view``), one task per
+    ``segment`` columns of a row."""
     half = taps.shape[0] // 2
     for r, s in ti.ndrange(height, (width + segment - 1) // segment):
         c0 = s * segment
         c1 = ti.min(c0 + segment, width)
         if c0 >= half and c1 + half <= width:
             for c in range(c0, c1):
-                bx[r, c], by[r, c], bxx[r, c], byy[r, c], bxy[r, c] = _blur_row_pixel(
-                    color, gt, view, r, c, width, taps, False)
+                bx[r, c], bxx[r, c], bxy[r, c] = _blur_row_pixel(color, gt, view, r, c, width, taps, False)
         else:
             for c in range(c0, c1):
-                bx[r, c], by[r, c], bxx[r, c], byy[r, c], bxy[r, c] = _blur_row_pixel(
-                    color, gt, view, r, c, width, taps, True)
+                bx[r, c], bxx[r, c], bxy[r, c] = _blur_row_pixel(color, gt, view, r, c, width, taps, True)
+
+
+@ti.kernel
+def _target_moments(gt: ti.template(), view: ti.i32, height: ti.i32, width: ti.i32, taps: ti.template(),
+                    by: ti.template(), byy: ti.template(), mu_y: ti.template(), var_y: ti.template()):
+    """mu_y = G * y and var_y = G * y^2 - mu_y^2 of the ground truth of ``view`` into
+    mu_y[view], var_y[view], by the same row and column passes as the render's (once per view)."""
+    for r, c in ti.ndrange(height, width):
+        sy, syy = _zero3(), _zero3()
+        for k in ti.static(range(taps.shape[0])):
+            cc = c + k - taps.shape[0] // 2
+            if 0 <= cc < width:
+                y = gt[view, r, cc]
+                sy += taps[k] * y
+                syy += taps[k] * y * y
+        by[r, c], byy[r, c] = sy, syy
+    for r, c in ti.ndrange(height, width):
+        my, myy = _zero3(), _zero3()
+        for k in ti.static(range(taps.shape[0])):
+            rr = r + k - taps.shape[0] // 2
+            if 0 <= rr < height:
+                my += taps[k] * by[rr, c]
+                myy += taps[k] * byy[rr, c]
+        mu_y[view, r, c], var_y[view, r, c] = my, myy - my * my
 
 
 @ti.kernel
 def _ssim_columns(
-    height: ti.i32, width: ti.i32, taps: ti.template(), bx: ti.template(), by: ti.template(), bxx: ti.template(),
-    byy: ti.template(), bxy: ti.template(), c1: float, c2: float, ssim: ti.template(), d_mu: ti.template(),
-    d_sxx: ti.template(), d_sxy: ti.template(),
+    view: ti.i32, height: ti.i32, width: ti.i32, taps: ti.template(), bx: ti.template(), bxx: ti.template(),
+    bxy: ti.template(), mu_y: ti.template(), var_y: ti.template(), c1: float, c2: float, ssim: ti.template(),
+    d_mu: ti.template(), d_sxx: ti.template(), d_sxy: ti.template(),
 ):
     """Column pass, then per pixel the SSIM summed over channels and, per channel, its partial
     derivatives with respect to mu_x, Sxx = G * x^2 and Sxy = G * xy."""
     for r, c in ti.ndrange(height, width):
-        mx, my, mxx, myy, mxy = _zero3(), _zero3(), _zero3(), _zero3(), _zero3()
+        mx, mxx, mxy = _zero3(), _zero3(), _zero3()
         for k in ti.static(range(taps.shape[0])):
             rr = r + k - taps.shape[0] // 2
             if 0 <= rr < height:
                 w = taps[k]
                 mx += w * bx[rr, c]
-                my += w * by[rr, c]
                 mxx += w * bxx[rr, c]
-                myy += w * byy[rr, c]
                 mxy += w * bxy[rr, c]
+        my = mu_y[view, r, c]
         a1 = 2.0 * mx * my + c1
         a2 = 2.0 * (mxy - mx * my) + c2
         b1 = mx * mx + my * my + c1
-        b2 = (mxx - mx * mx) + (myy - my * my) + c2
+        b2 = (mxx - mx * mx) + var_y[view, r, c] + c2
         s = a1 * a2 / (b1 * b2)
         ssim[r, c] = s.sum()
         # quotient rule on a1 a2 / (b1 b2); var_x = Sxx - mu_x^2 and cov = Sxy - mu_x mu_y
@@ -259,7 +278,11 @@ class PhotometricLoss:
         def image_fields(count):
             return [ti.Vector.field(3, real, shape=(height, width)) for _ in range(count)]
 
-        self.blurred = image_fields(5)  # row pass of x, y, x^2, y^2, xy
+        self.blurred = image_fields(3)  # row pass of x, x^2, xy
+        # the ground truth's mu_y and var_y per view, computed once (2 x 12 bytes per pixel and view in float32)
+        self.mu_y, self.var_y = (ti.Vector.field(3, real, shape=gt.shape[:3]) for _ in range(2))
+        for k, (h, w) in enumerate(self.sizes):
+            _target_moments(self.gt, k, h, w, self.taps, self.blurred[0], self.blurred[1], self.mu_y, self.var_y)
         self.ssim_partials = image_fields(3)  # dS/dmu_x, dS/dSxx, dS/dSxy per channel
         self.gathered = image_fields(3)  # row pass of the backward gather
         self.ssim = ti.field(real, shape=(height, width), needs_grad=True)  # SSIM summed over channels
@@ -269,8 +292,8 @@ class PhotometricLoss:
         @ti.ad.grad_replaced
         def ssim_map(view, height, width):
             _blur_rows(self.frames.color, self.gt, view, height, width, self.taps, *self.blurred, segment)
-            _ssim_columns(height, width, self.taps, *self.blurred, cfg.ssim_c1, cfg.ssim_c2, self.ssim,
-                          *self.ssim_partials)
+            _ssim_columns(view, height, width, self.taps, *self.blurred, self.mu_y, self.var_y, cfg.ssim_c1,
+                          cfg.ssim_c2, self.ssim, *self.ssim_partials)
 
         @ti.ad.grad_for(ssim_map)
         def ssim_map_grad(view, height, width):
