@@ -1,6 +1,6 @@
-"""Tile lists: the snug culling's exact tile test, its lists against brute-force pixel tests, and
-the device depth sort against the host one. The images themselves are checked against the float64
-reference in test_render_forward.py / test_render_rows.py with the default (snug) binning."""
+"""Tile lists: the culling rules (the exact tile test, the bounding box) against brute-force pixel
+tests, and the device depth sort against the host one. The images themselves are checked against the float64
+reference in test_render_forward.py / test_render_rows.py with the default binning."""
 
 import contextlib
 import math
@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import taichi as ti
 
+from dpgs_ti.config import RasterConfig
 from dpgs_ti.render.binning import SCATTER_CHUNKS, binning_kernels, box_reached
 from dpgs_ti.testing.reference_render import project_ref
 from tests.test_render_forward import CHANNELS, odd_camera, random_gaussians, render
@@ -81,7 +82,7 @@ def binning(renderer, tile_cull=None, sort=None):
     if tile_cull is not None:
         cfg = renderer.cfg
         renderer._count, renderer._scatter, renderer._emit_keys = binning_kernels(
-            cfg.tile_size, tile_cull == "snug", math.log(cfg.alpha_min))
+            cfg.tile_size, tile_cull, math.log(cfg.alpha_min))
     if sort is not None:
         renderer.sort = sort
     try:
@@ -116,41 +117,56 @@ def pairs_of(lists):
 
 
 @pytest.mark.parametrize("scene", ["random", "grazing"])
-def test_snug_lists_hold_every_reached_tile_and_change_no_image(renderer, store, scene):
+def test_culled_lists_hold_every_reached_tile_and_change_no_image(renderer, store, scene):
+    """snug (the exact tile test) within box (the ellipse's bounding box) within rect (3 sigma),
+    each holding every tile a pixel test reaches, in the rect list's depth order, and the same
+    images from all three."""
     rng = np.random.default_rng(31)
     params = random_gaussians(rng, 60) if scene == "random" else grazing_flat_gaussians(rng, 60)
     params["opacity"][:10] = -6.5  # nearly transparent: their ellipse is far inside 3 sigma
     cam = odd_camera(width=61, height=45)
-    with binning(renderer, tile_cull="rect"):
-        rect_out = render(renderer, store, params, cam, background=(0.3, 0.1, 0.2))
-        rect_lists = listed_tiles(renderer)
-    snug_out = render(renderer, store, params, cam, background=(0.3, 0.1, 0.2))
-    snug_lists = listed_tiles(renderer)
+    lists, images = {}, {}
+    for cull in ("rect", "box", "snug"):
+        with binning(renderer, tile_cull=cull):
+            images[cull] = render(renderer, store, params, cam, background=(0.3, 0.1, 0.2))
+            lists[cull] = listed_tiles(renderer)
     needed = pixel_reached_tiles(params, cam, renderer.cfg)
-    snug, rect = pairs_of(snug_lists), pairs_of(rect_lists)
-    assert needed <= snug <= rect
-    assert len(snug) < 0.8 * len(rect)  # the culling does cut
-    for t, ids in snug_lists.items():  # each list stays the rect list's depth order
-        assert ids == [g for g in rect_lists[t] if (g, t) in snug]
-    for k in CHANNELS:
-        np.testing.assert_array_equal(snug_out[k], rect_out[k], err_msg=k)
+    snug, box, rect = (pairs_of(lists[cull]) for cull in ("snug", "box", "rect"))
+    assert needed <= snug <= box <= rect
+    assert len(snug) < len(box) < len(rect)  # each rule does cut
+    for cull in ("box", "snug"):
+        for t, ids in lists[cull].items():  # each list stays the rect list's depth order
+            assert ids == [g for g in lists["rect"][t] if (g, t) in pairs_of(lists[cull])]
+        for k in CHANNELS:
+            np.testing.assert_array_equal(images[cull][k], images["rect"][k], err_msg=(cull, k))
 
 
-def test_snug_lists_give_the_same_gradients(renderer, store):
+@pytest.mark.parametrize("cull", ["box", "snug"])
+def test_culled_lists_give_the_same_gradients(renderer, store, cull):
     rng = np.random.default_rng(32)
     params = grazing_flat_gaussians(rng, 40)
     store.set_params(**params)
     cam = odd_camera()
     weights = rng.normal(size=(cam.height, cam.width, 5))
     loss = ti.field(float, shape=(), needs_grad=True)
-    snug = parameter_gradients(renderer, store, cam, weights, loss)
+    with binning(renderer, tile_cull=cull):
+        culled = parameter_gradients(renderer, store, cam, weights, loss)
     with binning(renderer, tile_cull="rect"):
         rect = parameter_gradients(renderer, store, cam, weights, loss)
-    for kind in snug:
+    for kind in culled:
         scale = np.abs(rect[kind]).max()
         assert scale > 0, kind
         # same pairs, but per-intersection sums are added in another grouping: rounding only
-        np.testing.assert_allclose(snug[kind], rect[kind], atol=1e-12 * scale, rtol=0, err_msg=kind)
+        np.testing.assert_allclose(culled[kind], rect[kind], atol=1e-12 * scale, rtol=0, err_msg=kind)
+
+
+def test_auto_culling_is_box_for_the_rows_blend_and_snug_for_the_pixels_blend():
+    from dpgs_ti.render import Renderer
+    assert Renderer(16, 16, cfg=RasterConfig(blend_variant="rows")).tile_cull == "box"
+    assert Renderer(16, 16, cfg=RasterConfig(blend_variant="pixels")).tile_cull == "snug"
+    assert Renderer(16, 16, cfg=RasterConfig(blend_variant="pixels", tile_cull="rect")).tile_cull == "rect"
+    with pytest.raises(ValueError, match="tile_cull"):
+        Renderer(16, 16, cfg=RasterConfig(tile_cull="tight"))
 
 
 def test_device_sort_gives_the_host_lists(renderer, store):

@@ -20,7 +20,7 @@ def test_gpu_check_dry_run_writes_every_result(tmp_path):
     assert summary["arch"] == "cpu" and summary["dry_run"] and summary["tests_exit_code"] == 0
     assert "passed" in (out / "tests.log").read_text()
     (render,) = summary["bench_render"]["configs"]
-    assert render["variant"] == "auto" and render["tile_cull"] == "snug"
+    assert render["variant"] == "auto" and render["tile_cull"] == "box"  # the rows blend's lists on the CPU
     assert 0 < render["pairs_blended"] <= render["pairs_visited"] and render["forward_ms"] > 0
     train = summary["bench_train"]["small"]
     assert train["preset"] == "small" and train["iteration_ms"] > 0 and train["gaussians"] > 0

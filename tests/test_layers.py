@@ -44,8 +44,8 @@ LAYERS = (
              "dpgs_ti.cli.ladder_criteria", "dpgs_ti.cli.make_scene", "dpgs_ti.cli.remesh_run", "dpgs_ti.cli.run_scene")),
     # test and benchmark support, for tests/ and tools/: on top, so that no module of a run imports it
     ("testing", ("dpgs_ti.testing", "dpgs_ti.testing.analytic", "dpgs_ti.testing.depth_maps",
-                 "dpgs_ti.testing.gaussian_scenes", "dpgs_ti.testing.init_quality", "dpgs_ti.testing.reference_render",
-                 "dpgs_ti.testing.timing")),
+                 "dpgs_ti.testing.gaussian_scenes", "dpgs_ti.testing.init_quality", "dpgs_ti.testing.pair_counts",
+                 "dpgs_ti.testing.reference_render", "dpgs_ti.testing.timing")),
 )
 LAYER_OF = {module: rank for rank, (_, modules) in enumerate(LAYERS) for module in modules}
 

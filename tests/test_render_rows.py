@@ -191,3 +191,41 @@ def test_row_masks_hold_every_row_a_pair_blends_in_and_little_more(renderer, sto
                 else:
                     skipped += 1
     assert blended_rows > 100 and skipped > 100
+
+
+def test_pair_counts_follow_a_walk_of_every_tile_row(renderer, store):
+    """bench_render's counters (dpgs_ti.testing.pair_counts) against an explicit walk of each tile
+    row as the rows blend makes it: a pixel visits its tile's list up to and with the pair at which
+    it stops; a row evaluates its in-image lanes at each listed pair whose row bit is set, until
+    every lane has stopped. Then blended (float64 reference) <= evaluated <= visited."""
+    from dpgs_ti.testing.pair_counts import pairs_evaluated, pairs_visited
+    rng = np.random.default_rng(29)
+    params = grazing_flat_gaussians(rng, 60)
+    params["opacity"][:30] = 6.0  # opaque enough that many pixels stop before their list's end
+    cam = odd_camera(width=53, height=41)
+    render(renderer, store, params, cam)
+    t = renderer.cfg.tile_size
+    masks = renderer.tiles.row_masks.to_numpy()[0]
+    ranges = renderer.tiles.ranges.to_numpy()[0]
+    walked = renderer.frames.n_walked.to_numpy()[0]
+    tiles_x = (cam.width + t - 1) // t
+    visited = evaluated = stopped_pixels = 0
+    for tile, (start, end) in enumerate(ranges[: tiles_x * ((cam.height + t - 1) // t)]):
+        x0, y0 = (tile % tiles_x) * t, (tile // tiles_x) * t
+        for y in range(y0, min(y0 + t, cam.height)):
+            lanes = range(x0, min(x0 + t, cam.width))
+            stops = [walked[y, x] for x in lanes if walked[y, x] < end]
+            stopped_pixels += len(stops)
+            visited += sum(walked[y, x] - start + (walked[y, x] < end) for x in lanes)
+            for k in range(start, end):
+                if (masks[k] >> (y - y0)) & 1:
+                    evaluated += len(lanes)
+                if len(stops) == len(lanes) and k == max(stops):
+                    break
+    assert stopped_pixels > 50
+    assert pairs_visited(renderer, cam) == visited
+    assert pairs_evaluated(renderer, cam) == evaluated
+    blended = render_ref(params, cam, renderer.cfg, count_pairs=True)["pairs_blended"]
+    assert 0 < blended <= evaluated < visited
+    with renderer_choice(renderer, "blend_variant", "pixels"):
+        assert pairs_evaluated(renderer, cam) is None

@@ -9,12 +9,14 @@ the same scene, never from the timed kernels. FLOPs per the model of renderer.md
 forward 11 V + (24 + 2 e) B, backward 11 V + (75 + 7 e) B with e extra channels per pair.
 fraction_of_peak divides the achieved rate by a float32 numpy matrix multiply timed in this run.
 --variants times several renderer variants on the same scene, BLEND[/CULL] each (RasterConfig
-blend_variant auto|rows|pixels, tile_cull snug|rect, backward_row_bands; e.g. rows/snug,rows/rect measures the snug
-tile lists against the previous 3-sigma rectangles), their runs interleaved so that machine load
+blend_variant auto|rows|pixels, tile_cull auto|snug|box|rect, backward_row_bands; e.g. rows/snug,rows/box measures
+the exact tile test against the bounding box alone), their runs interleaved so that machine load
 drifts hit them alike. pairs_visited is counted per variant from its own tile lists and each
-pixel's walked length (renderer outputs); pairs_blended and pairs_visited_rect_reference (the
-3-sigma lists walked) come from the float64 reference. project_ms and bin_ms split the forward's
-first two stages (the rest is the blend).
+pixel's walked length (renderer outputs), pairs_evaluated (the rows blend's per-pixel work: listed
+pairs whose Gaussian reaches the pixel's row, up to where the row stopped) likewise
+(dpgs_ti/testing/pair_counts.py); pairs_blended and pairs_visited_rect_reference (the 3-sigma lists
+walked) come from the float64 reference. project_ms and bin_ms split the forward's first two
+stages (the rest is the blend).
 """
 
 import argparse
@@ -28,6 +30,8 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 import numpy as np  # noqa: E402
+
+from dpgs_ti.testing.pair_counts import pairs_evaluated, pairs_visited  # noqa: E402
 
 
 def matmul_peak_gflops(size: int = 2048, runs: int = 5) -> float:
@@ -76,6 +80,7 @@ def bench_config(name, params, cam, geometry, runs, variants, ti, Renderer, Rast
     for variant, t in zip(variants, timers):
         t.forward()
         V = pairs_visited(t.renderer, cam)
+        E = pairs_evaluated(t.renderer, cam)
         flop_fwd = 11 * V + (24 + 2 * extra) * B
         flop_bwd = 11 * V + (75 + 7 * extra) * B
         forward_s, backward_s = statistics.median(t.fwd), statistics.median(t.bwd)
@@ -83,7 +88,7 @@ def bench_config(name, params, cam, geometry, runs, variants, ti, Renderer, Rast
             name=name,
             variant=variant,
             blend_variant=t.renderer.blend_variant,
-            tile_cull=t.renderer.cfg.tile_cull,
+            tile_cull=t.renderer.tile_cull,
             width=cam.width,
             height=cam.height,
             gaussians=len(params["mean"]),
@@ -99,6 +104,7 @@ def bench_config(name, params, cam, geometry, runs, variants, ti, Renderer, Rast
             intersections=t.renderer.last_counts[0]["intersections"],
             intersections_reference=ref["intersections"],
             pairs_visited=V,
+            pairs_evaluated=E,
             pairs_blended=B,
             pairs_visited_rect_reference=ref["pairs_visited"],
             gflops=(flop_fwd + flop_bwd) / (forward_s + backward_s) / 1e9,
@@ -114,18 +120,6 @@ def variant_config(spec: str, RasterConfig):
     cull, _, bands = rest.partition("/")
     return RasterConfig(blend_variant=blend, tile_cull=cull or RasterConfig.tile_cull,
                         backward_row_bands=int(bands) if bands else RasterConfig.backward_row_bands)
-
-
-def pairs_visited(renderer, cam, slot: int = 0) -> int:
-    """Listed pairs the last forward walked, summed over pixels: each pixel walks its tile's list up
-    to n_walked, plus the pair at which it stopped (n_walked < the list's end)."""
-    t = renderer.cfg.tile_size
-    tiles_x = (cam.width + t - 1) // t
-    ranges = renderer.tiles.ranges.to_numpy()[slot]
-    walked = renderer.frames.n_walked.to_numpy()[slot, : cam.height, : cam.width].astype(np.int64)
-    py, px = np.mgrid[: cam.height, : cam.width]
-    tile_range = ranges[(py // t) * tiles_x + px // t]
-    return int((walked - tile_range[..., 0] + (walked < tile_range[..., 1])).sum())
 
 
 class VariantTimer:
@@ -195,7 +189,7 @@ def main():
     parser.add_argument("--configs", default="a,b", help="comma-separated subset of a,b,tiny (default a,b)")
     parser.add_argument("--variants", default="auto",
                         help="comma-separated renderer variants BLEND[/CULL] to compare, BLEND auto|rows|pixels, "
-                             "CULL snug|rect (default auto, i.e. auto/snug)")
+                             "CULL auto|snug|box|rect (default auto, i.e. auto/auto)")
     args = parser.parse_args()
     if args.runs < 1:
         parser.error("--runs must be at least 1")
@@ -234,11 +228,12 @@ def main():
         return
     print(f"arch {settings.arch}, float32 matmul peak {peak:.1f} GFLOP/s, median of {args.runs} runs")
     head = f"{'config':<22}{'variant':>12}{'fwd ms':>9}{'bwd ms':>9}{'total':>9}{'compile s':>10}{'isects':>10}" \
-           f"{'visited':>12}{'blended':>12}{'GFLOP/s':>9}{'of peak':>9}"
+           f"{'visited':>12}{'evaluated':>12}{'blended':>12}{'GFLOP/s':>9}{'of peak':>9}"
     print(head)
     for r in results:
         print(f"{r['name']:<22}{r['variant']:>12}{r['forward_ms']:>9.1f}{r['backward_ms']:>9.1f}{r['total_ms']:>9.1f}"
-              f"{r['compile_s']:>10.2f}{r['intersections']:>10d}{r['pairs_visited']:>12d}{r['pairs_blended']:>12d}"
+              f"{r['compile_s']:>10.2f}{r['intersections']:>10d}{r['pairs_visited']:>12d}"
+              f"{r['pairs_evaluated'] if r['pairs_evaluated'] is not None else '-':>12}{r['pairs_blended']:>12d}"
               f"{r['gflops']:>9.2f}{100 * r['fraction_of_peak']:>8.2f}%")
 
 

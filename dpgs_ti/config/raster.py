@@ -26,8 +26,12 @@ class RasterConfig:
     # tile lists: "snug" keeps a tile of a Gaussian's 3-sigma rectangle only if the ellipse
     # {o G >= 1/255} reaches one of its pixel centres, tested exactly per tile (Speedy-Splat's
     # SnugBox + AccuTile, gsplat's opacity-aware radius): the same pairs are blended, fewer are
-    # visited; "rect" lists every tile of the rectangle (Inria 3DGS) [renderer §3.6]
-    tile_cull: str = "snug"
+    # visited; "box" only cuts the rectangle to that ellipse's bounding box (SnugBox); "rect" lists
+    # every tile of the rectangle (Inria 3DGS) [renderer §3.6]. "auto": box for the rows blend,
+    # whose row masks skip the rows (a fortiori the tiles) an ellipse misses, so that the exact
+    # tile test cost the binning more than it saved the blend (docs/benchmark/speed/README.md,
+    # session 18); snug for the pixels blend, which has no row masks.
+    tile_cull: str = "auto"
     # depth ordering of the tile lists: "host" = numpy stable argsort of the depths (CPU), "device"
     # = two bitonic sorts on the device, by (float32 depth, id) and by (tile, depth rank), as
     # gsplat's (tile | depth) keys; "auto" = host on the CPU, device elsewhere

@@ -21,7 +21,7 @@ import taichi as ti
 from dpgs_ti import arch
 from dpgs_ti.camera import Camera
 from dpgs_ti.config import RasterConfig
-from dpgs_ti.render.binning import (SCATTER_CHUNKS, binning_kernels, bitonic_sort, clear_chunk_counts,
+from dpgs_ti.render.binning import (CULL_RULES, SCATTER_CHUNKS, binning_kernels, bitonic_sort, clear_chunk_counts,
                                    clear_tile_counts, copy_sorted_ids, depth_keys, depth_order, pad_keys,
                                    ranks_from_sorted, read_depths, scan_chunk_counts, scan_tile_counts, write_order)
 from dpgs_ti.render.blend import blend_kernels, clear_absgrad, unbiased_depth
@@ -38,7 +38,7 @@ class Renderer:
                  capacity: int = 1024):
         settings = arch.settings()
         for name, value, allowed in (("blend_variant", cfg.blend_variant, ("auto", "rows", "pixels")),
-                                     ("tile_cull", cfg.tile_cull, ("snug", "rect")),
+                                     ("tile_cull", cfg.tile_cull, ("auto",) + CULL_RULES),
                                      ("sort", cfg.sort, ("auto", "host", "device"))):
             if value not in allowed:
                 raise ValueError(f"RasterConfig.{name} is {value!r}; expected {', '.join(allowed)}")
@@ -49,7 +49,9 @@ class Renderer:
         on_cpu = settings.arch == "cpu"
         self.blend_variant = cfg.blend_variant if cfg.blend_variant != "auto" else ("rows" if on_cpu else "pixels")
         self.sort = cfg.sort if cfg.sort != "auto" else ("host" if on_cpu else "device")
-        self._count, self._scatter, self._emit_keys = binning_kernels(cfg.tile_size, cfg.tile_cull == "snug",
+        self.tile_cull = cfg.tile_cull if cfg.tile_cull != "auto" else (
+            "box" if self.blend_variant == "rows" else "snug")
+        self._count, self._scatter, self._emit_keys = binning_kernels(cfg.tile_size, self.tile_cull,
                                                                       math.log(cfg.alpha_min))
         self._sort_scratch = None  # device sort: grown on demand
         self.frames = FrameBuffers(height, width, slots)

@@ -1,12 +1,12 @@
 """Tile binning and depth ordering (no gradients).
 
 Every visible Gaussian (radius > 0) is listed in each 16x16 tile that its 3-sigma rectangle touches
-and, with ``RasterConfig.tile_cull = "snug"``, that its ellipse {o G >= 1/255} reaches: the
-rectangle is first cut to the ellipse's bounding box, then each tile is tested exactly (the
-smallest Mahalanobis distance from the mean to the tile's box of pixel centres). A pair outside
-that ellipse fails the blend's cut-off alpha >= 1/255 at every pixel, so the blended pairs and the
-images do not change; only the pairs the blend visits do (Speedy-Splat's SnugBox and AccuTile,
-gsplat's opacity-aware radius). Each tile's list is front to back (camera z, ties by Gaussian index).
+and, by ``RasterConfig.tile_cull`` (CULL_RULES), that its ellipse {o G >= 1/255} may reach: "box"
+cuts the rectangle to the ellipse's bounding box, "snug" then also tests each tile exactly (the
+smallest Mahalanobis distance from the mean to the tile's box of pixel centres), "rect" keeps the
+whole rectangle. A pair outside that ellipse fails the blend's cut-off alpha >= 1/255 at every
+pixel, so the blended pairs and the images do not change; only the pairs the blend visits do
+(Speedy-Splat's SnugBox and AccuTile, gsplat's opacity-aware radius). Each tile's list is front to back (camera z, ties by Gaussian index).
 
 Host ordering (``sort = "host"``, the CPU path):
 1. the visible Gaussians are sorted by depth (numpy stable argsort of N depths);
@@ -92,13 +92,13 @@ def chunk_of(k, n_visible):
 
 
 @ti.func
-def listed_tiles(rect, mean, conic, opacity, snug: ti.template(), tile: ti.template(), log_alpha_min):
-    """(rect, floor): the tile rectangle to walk and the power a tile must reach. ``snug``: the
-    3-sigma rectangle cut to the bounding box of the ellipse Q <= -2 floor (half widths
-    sqrt(-2 floor Sigma_xx), sqrt(-2 floor Sigma_yy), Sigma the inverse conic)."""
+def listed_tiles(rect, mean, conic, opacity, cull: ti.template(), tile: ti.template(), log_alpha_min):
+    """(rect, floor): the tile rectangle to walk and the power a tile must reach. ``cull`` "box"
+    or "snug": the 3-sigma rectangle cut to the bounding box of the ellipse Q <= -2 floor (half
+    widths sqrt(-2 floor Sigma_xx), sqrt(-2 floor Sigma_yy), Sigma the inverse conic)."""
     floor = -ti.math.inf
     out = rect
-    if ti.static(snug):
+    if ti.static(cull != "rect"):
         floor = cutoff_power(opacity, log_alpha_min)
         q_max = -2.0 * floor
         if q_max > 0.0:
@@ -116,26 +116,33 @@ def listed_tiles(rect, mean, conic, opacity, snug: ti.template(), tile: ti.templ
 
 
 @ti.func
-def tile_listed(tx, ty, mean, conic, floor, snug: ti.template(), tile: ti.template(), width, height):
-    """Whether tile (tx, ty) of a Gaussian's walked rectangle goes into its list."""
+def tile_listed(tx, ty, mean, conic, floor, cull: ti.template(), tile: ti.template(), width, height):
+    """Whether tile (tx, ty) of a Gaussian's walked rectangle goes into its list: ``cull`` "snug"
+    tests it exactly, the others keep every tile of the rectangle."""
     keep = True
-    if ti.static(snug):
+    if ti.static(cull == "snug"):
         x_lo, y_lo = tx * tile, ty * tile
         keep = box_reached(mean, conic, floor, ti.cast(x_lo, float), ti.cast(ti.min(x_lo + tile, width) - 1, float),
                            ti.cast(y_lo, float), ti.cast(ti.min(y_lo + tile, height) - 1, float))
     return keep
 
 
-def binning_kernels(tile: int, snug: bool, log_alpha_min: float):
-    """(count_per_tile, scatter_in_depth_order, emit_tile_keys) for one tile size and culling rule."""
-    return _binning_kernels(int(tile), bool(snug), float(log_alpha_min))
+CULL_RULES = ("rect", "box", "snug")
+
+
+def binning_kernels(tile: int, cull: str, log_alpha_min: float):
+    """(count_per_tile, scatter_in_depth_order, emit_tile_keys) for one tile size and culling rule
+    (RasterConfig.tile_cull: one of CULL_RULES)."""
+    if cull not in CULL_RULES:
+        raise ValueError(f"tile culling {cull!r}; expected one of {', '.join(CULL_RULES)}")
+    return _binning_kernels(int(tile), str(cull), float(log_alpha_min))
 
 
 _KERNELS = {}
 
 
-def _binning_kernels(tile, snug, log_alpha_min):
-    key = (tile, snug, log_alpha_min)
+def _binning_kernels(tile, cull, log_alpha_min):
+    key = (tile, cull, log_alpha_min)
     if key in _KERNELS:
         return _KERNELS[key]
 
@@ -150,10 +157,10 @@ def _binning_kernels(tile, snug, log_alpha_min):
         for i in range(n):
             if radius[slot, i] > 0:
                 m, con = mean2d[slot, i], conic[slot, i]
-                r, floor = listed_tiles(rect[slot, i], m, con, opacity[slot, i], snug, tile, log_alpha_min)
+                r, floor = listed_tiles(rect[slot, i], m, con, opacity[slot, i], cull, tile, log_alpha_min)
                 for ty in range(r[1], r[3] + 1):
                     for tx in range(r[0], r[2] + 1):
-                        if tile_listed(tx, ty, m, con, floor, snug, tile, width, height):
+                        if tile_listed(tx, ty, m, con, floor, cull, tile, width, height):
                             t = ty * tiles_x + tx
                             if ti.static(by_chunk):
                                 ti.atomic_add(cursor[chunk_of(rank[slot, i], n_visible), t], 1)
@@ -174,10 +181,10 @@ def _binning_kernels(tile, snug, log_alpha_min):
                 for k in range(chunk_start(c, n_visible), chunk_start(c + 1, n_visible)):
                     g = order[slot, k]
                     m, con = mean2d[slot, g], conic[slot, g]
-                    r, floor = listed_tiles(rect[slot, g], m, con, opacity[slot, g], snug, tile, log_alpha_min)
+                    r, floor = listed_tiles(rect[slot, g], m, con, opacity[slot, g], cull, tile, log_alpha_min)
                     for ty in range(r[1], r[3] + 1):
                         for tx in range(r[0], r[2] + 1):
-                            if tile_listed(tx, ty, m, con, floor, snug, tile, width, height):
+                            if tile_listed(tx, ty, m, con, floor, cull, tile, width, height):
                                 t = ty * tiles_x + tx
                                 ids[slot, chunk_cursor[c, t]] = g
                                 chunk_cursor[c, t] += 1
@@ -192,10 +199,10 @@ def _binning_kernels(tile, snug, log_alpha_min):
         for i in range(n):
             if radius[slot, i] > 0:
                 m, con = mean2d[slot, i], conic[slot, i]
-                r, floor = listed_tiles(rect[slot, i], m, con, opacity[slot, i], snug, tile, log_alpha_min)
+                r, floor = listed_tiles(rect[slot, i], m, con, opacity[slot, i], cull, tile, log_alpha_min)
                 for ty in range(r[1], r[3] + 1):
                     for tx in range(r[0], r[2] + 1):
-                        if tile_listed(tx, ty, m, con, floor, snug, tile, width, height):
+                        if tile_listed(tx, ty, m, con, floor, cull, tile, width, height):
                             k = ti.atomic_add(emitted[0], 1)
                             keys[k] = (ti.cast(ty * tiles_x + tx, ti.i64) << 32) | ti.cast(rank[i], ti.i64)
                             values[k] = i
