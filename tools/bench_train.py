@@ -31,7 +31,8 @@ of it; Taichi's reverse-mode kernels end in ``.grad``), largest first. --kernel-
 more iterations with a device sync before and after every kernel call and adds ``kernel_ms``
 {kernel: {ms, calls} per iteration}, largest first, over every iteration of that phase (those that
 densified, ``kernel_times_densifications``, included), and ``kernel_times_iteration_ms``, the
-mean wall time of those iterations (the kernels' sum is part of it). The last line of output is one JSON object (--json: only that line).
+mean wall time of those iterations (the kernels' sum is part of it). The last line of output is
+one JSON object (--json: only that line).
 """
 
 import argparse
