@@ -9,10 +9,11 @@ SSIM is 3DGS's: an 11x11 Gaussian window (sigma 1.5) applied with zero padding, 
 C2 = 0.03^2, averaged over pixels and channels. The window is separable and applied as a row pass
 and a column pass. The ground truth's own moments (mu_y and var_y = G * y^2 - mu_y^2) do not change
 during a run: they are computed once per view when the loss is built, so that each iteration blurs
-three quantities of the render (x, x^2, xy) instead of five. Both the SSIM map and the L1-and-average term have hand-written backwards
-(``ti.ad.grad_replaced``), each pixel's gradient one plain store. For the SSIM map Taichi's
-adjoint of a blur scatters every tap with an atomic add and ran 20x slower than the forward,
-while the adjoint of a correlation with a symmetric window is the same correlation, a gather:
+three quantities of the render (x, x^2, xy) instead of five. Both the SSIM map and the
+L1-and-average term have hand-written backwards (``ti.ad.grad_replaced``), each pixel's gradient
+one plain store. For the SSIM map Taichi's adjoint of a blur scatters every tap with an atomic add
+and ran 20x slower than the forward, while the adjoint of a correlation with a symmetric window is
+the same correlation, a gather:
 
     dL/dx = G * (g dS/dmu_x) + 2 x G * (g dS/dSxx) + y G * (g dS/dSxy),   g = dL/dS per pixel,
 

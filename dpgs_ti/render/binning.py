@@ -6,7 +6,8 @@ cuts the rectangle to the ellipse's bounding box, "snug" then also tests each ti
 smallest Mahalanobis distance from the mean to the tile's box of pixel centres), "rect" keeps the
 whole rectangle. A pair outside that ellipse fails the blend's cut-off alpha >= 1/255 at every
 pixel, so the blended pairs and the images do not change; only the pairs the blend visits do
-(Speedy-Splat's SnugBox and AccuTile, gsplat's opacity-aware radius). Each tile's list is front to back (camera z, ties by Gaussian index).
+(Speedy-Splat's SnugBox and AccuTile, gsplat's opacity-aware radius). Each tile's list is front to
+back (camera z, ties by Gaussian index).
 
 Host ordering (``sort = "host"``, the CPU path):
 1. the visible Gaussians are sorted by depth (numpy stable argsort of N depths);
