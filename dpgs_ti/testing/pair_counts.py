@@ -32,7 +32,7 @@ def pairs_evaluated(renderer, cam, slot: int = 0) -> int | None:
     t = renderer.cfg.tile_size
     tiles_x = (cam.width + t - 1) // t
     ranges = renderer.tiles.ranges.to_numpy()[slot].astype(np.int64)
-    n_isect = int(ranges[:, 1].max(initial=0))
+    n_isect = renderer.last_counts[slot]["intersections"]
     masks = renderer.tiles.row_masks.to_numpy()[slot, :n_isect].astype(np.int64)
     walked = np.full((cam.height, tiles_x * t), -1, np.int64)
     walked[:, : cam.width] = renderer.frames.n_walked.to_numpy()[slot, : cam.height, : cam.width]
