@@ -12,6 +12,7 @@ from dpgs_ti import arch
 from dpgs_ti.config import PropagationConfig
 from dpgs_ti.losses import add_depth_propagation_loss
 from dpgs_ti.mvs import DepthPropagation, ViewPriors
+from dpgs_ti.mvs.propagation import BLOCK
 from dpgs_ti.testing.analytic import fill_frame
 import tests.mvs_reference as ref_impl
 from tests.mvs_reference import HEIGHT, SPHERE, TILTED_PLANE, WIDTH, TwoViewScene, grey_image
@@ -53,6 +54,31 @@ def test_propagation_on_a_plane_is_exact_and_grows_one_ring_per_iteration(prop, 
         relative = np.abs(out["depth"] - exact)[out["mask"]] / exact[out["mask"]]
         assert relative.max() < 1e-4, f"iteration {t}: relative error {relative.max()}"
     assert prop.n_masked[None] == expected.sum() and expected.all()  # 10 rings cover the 12 px grid
+
+
+def test_passes_skip_only_blocks_no_anchor_reaches(prop, anchors, plane):
+    """One anchor cluster near a block corner: after t passes, for t around and past the block
+    side, the mask is the t-fold dilation and the depth exact on it and 0 elsewhere (the blocks the
+    passes skip hold no leftovers of the dense run before), while most blocks are skipped."""
+    exact = plane.renders[0]["depth"]
+    side = BLOCK
+    seeds = np.zeros((HEIGHT, WIDTH), bool)
+    seeds[2 * side + 1, 3 * side - 1] = seeds[2 * side + 2, 3 * side - 2] = True
+    for t in (side - 1, side, side + 1, 2 * side + 1):
+        anchors.from_numpy(sparse_anchors().astype(np.int32))
+        prop.run(plane.frame, anchors, plane.priors, plane.cams[0], 0, iterations=t)  # fills every block
+        anchors.from_numpy(seeds.astype(np.int32))
+        out = prop.run(plane.frame, anchors, plane.priors, plane.cams[0], 0, iterations=t).to_numpy()
+        expected = binary_dilation(seeds, np.ones((3, 3), bool), iterations=t)
+        np.testing.assert_array_equal(out["mask"], expected, err_msg=f"iteration {t}")
+        assert (out["depth"][~expected] == 0).all()
+        relative = np.abs(out["depth"] - exact)[expected] / exact[expected]
+        assert relative.max() < 1e-4, f"iteration {t}: relative error {relative.max()}"
+        visited = prop.active.to_numpy().astype(bool)
+        reach = -(-t // side)  # blocks within ceil(t / side) of the seeds' block (2, 2)
+        rows, cols = np.indices(visited.shape)
+        np.testing.assert_array_equal(visited, (np.abs(rows - 2) <= reach) & (np.abs(cols - 2) <= reach))
+        assert visited.mean() < 0.85
 
 
 def test_kernel_matches_twin_on_a_sphere_with_noisy_depth_and_prior(prop, anchors):

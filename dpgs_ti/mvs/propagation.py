@@ -12,7 +12,9 @@ per iteration. No gradients: the output is the L_dp target.
 What depends on the prior alone (which neighbours may propose, and the dot products of the
 proposal) is computed once per view and kept (``_plane_factors``), so that a pass reads a
 neighbour's mask, depth and three factors: 10 passes at 800x600 took 30 % less
-(docs/benchmark/speed/README.md, session 17).
+(docs/benchmark/speed/README.md, session 17). The passes visit only the 8x8 pixel blocks that an
+anchor can reach in t passes (``BLOCK``): on the paper run's views, with anchors on a quarter of
+the pixels, 35-42 % of the blocks, and the 10 passes took 63 % less (session 19).
 """
 
 import weakref
@@ -27,12 +29,40 @@ from dpgs_ti.mvs.geometry import mat3, pixel_ray
 from dpgs_ti.mvs.view_priors import ViewPriors, check_view
 
 
+# Side of the square pixel blocks the passes skip: after t passes the mask lies within t pixels
+# (Chebyshev) of an anchor, so a block farther than ceil(t / BLOCK) blocks from every block holding
+# an anchor stays empty and is never visited. On a DTU-like view with the object on a dark
+# background (anchors on a third of the pixels) most of the image is skipped.
+BLOCK = 8
+
+
 @ti.kernel
 def _seed(depth: ti.template(), rs: ti.i32, anchors: ti.template(), height: ti.i32, width: ti.i32,
-          out_depth: ti.template(), out_mask: ti.template()):
-    for y, x in ti.ndrange(height, width):
-        out_mask[0, y, x] = anchors[y, x]
-        out_depth[0, y, x] = depth[rs, y, x] * anchors[y, x]
+          out_depth: ti.template(), out_mask: ti.template(), seeded: ti.template()):
+    """Both ping-pong slots = the anchors and their depth (the blocks no pass visits keep these
+    zeros); seeded[by, bx] = 1 where block (by, bx) holds an anchor."""
+    for by, bx in ti.ndrange((height + BLOCK - 1) // BLOCK, (width + BLOCK - 1) // BLOCK):
+        any_anchor = 0
+        for dy, dx in ti.ndrange(BLOCK, BLOCK):
+            y, x = by * BLOCK + dy, bx * BLOCK + dx
+            if y < height and x < width:
+                a = anchors[y, x]
+                any_anchor |= a
+                for slot in ti.static(range(2)):
+                    out_mask[slot, y, x] = a
+                    out_depth[slot, y, x] = depth[rs, y, x] * a
+        seeded[by, bx] = ti.cast(any_anchor != 0, ti.i32)
+
+
+@ti.kernel
+def _reached_blocks(seeded: ti.template(), rows: ti.i32, cols: ti.i32, reach: ti.i32, active: ti.template()):
+    """active[by, bx] = 1 where a seeded block lies within ``reach`` blocks (Chebyshev)."""
+    for by, bx in ti.ndrange(rows, cols):
+        hit = 0
+        for v in range(ti.max(by - reach, 0), ti.min(by + reach + 1, rows)):
+            for u in range(ti.max(bx - reach, 0), ti.min(bx + reach + 1, cols)):
+                hit |= seeded[v, u]
+        active[by, bx] = hit
 
 
 # the 8 neighbours (du, dv) of a pixel, bit k of a pixel's ``allowed`` mask for neighbour k
@@ -64,35 +94,46 @@ def _plane_factors(prior: ti.template(), view: ti.i32, K_inv: ti.math.mat3, heig
 @ti.kernel
 def _propagate_once(factors: ti.template(), allowed: ti.template(), view: ti.i32, anchors: ti.template(),
                     src: ti.i32, dst: ti.i32, height: ti.i32, width: ti.i32, reaverage: ti.i32,
-                    out_depth: ti.template(), out_mask: ti.template()):
-    for y, x in ti.ndrange(height, width):
-        if anchors[y, x] != 0 and reaverage == 0:
+                    active: ti.template(), out_depth: ti.template(), out_mask: ti.template()):
+    for by, bx in ti.ndrange((height + BLOCK - 1) // BLOCK, (width + BLOCK - 1) // BLOCK):
+        if active[by, bx] != 0:
+            for dy, dx in ti.ndrange(BLOCK, BLOCK):
+                y, x = by * BLOCK + dy, bx * BLOCK + dx
+                if y < height and x < width:
+                    _propagate_pixel(factors, allowed, view, anchors, src, dst, y, x, reaverage, out_depth, out_mask)
+
+
+@ti.func
+def _propagate_pixel(factors: ti.template(), allowed: ti.template(), view: ti.i32, anchors: ti.template(),
+                     src: ti.i32, dst: ti.i32, y: ti.i32, x: ti.i32, reaverage: ti.i32,
+                     out_depth: ti.template(), out_mask: ti.template()):
+    if anchors[y, x] != 0 and reaverage == 0:
+        out_depth[dst, y, x] = out_depth[src, y, x]
+        out_mask[dst, y, x] = 1
+    else:
+        bits = allowed[view, y, x]
+        total = 0.0
+        count = 0
+        for k in ti.static(range(8)):
+            du, dv = ti.static(NEIGHBOURS[k])
+            if (bits >> k) & 1:
+                u, v = x + du, y + dv
+                if out_mask[src, v, u] != 0:
+                    f = factors[view, v, u]
+                    # d_i = d_j (n_j . r_j) / (n_j . r_i)
+                    proposal = out_depth[src, v, u] * f[0] / (f[0] - du * f[1] - dv * f[2])
+                    if proposal > 0.0:
+                        total += proposal
+                        count += 1
+        if count > 0:
+            out_depth[dst, y, x] = total / count
+            out_mask[dst, y, x] = 1
+        elif anchors[y, x] != 0:  # "reaverage": an anchor without a proposal keeps its depth
             out_depth[dst, y, x] = out_depth[src, y, x]
             out_mask[dst, y, x] = 1
         else:
-            bits = allowed[view, y, x]
-            total = 0.0
-            count = 0
-            for k in ti.static(range(8)):
-                du, dv = ti.static(NEIGHBOURS[k])
-                if (bits >> k) & 1:
-                    u, v = x + du, y + dv
-                    if out_mask[src, v, u] != 0:
-                        f = factors[view, v, u]
-                        # d_i = d_j (n_j . r_j) / (n_j . r_i)
-                        proposal = out_depth[src, v, u] * f[0] / (f[0] - du * f[1] - dv * f[2])
-                        if proposal > 0.0:
-                            total += proposal
-                            count += 1
-            if count > 0:
-                out_depth[dst, y, x] = total / count
-                out_mask[dst, y, x] = 1
-            elif anchors[y, x] != 0:  # "reaverage": an anchor without a proposal keeps its depth
-                out_depth[dst, y, x] = out_depth[src, y, x]
-                out_mask[dst, y, x] = 1
-            else:
-                out_depth[dst, y, x] = 0.0
-                out_mask[dst, y, x] = 0
+            out_depth[dst, y, x] = 0.0
+            out_mask[dst, y, x] = 0
 
 
 @ti.kernel
@@ -113,6 +154,9 @@ class DepthPropagation:
         self.mask = ti.field(ti.i32, shape=(2, self.height, self.width))
         self.n_masked = ti.field(ti.i32, shape=())
         self.n_supervised = ti.field(ti.i32, shape=())  # L_dp's normaliser (masked pixels with enough alpha)
+        self.blocks = (-(-self.height // BLOCK), -(-self.width // BLOCK))
+        self.seeded = ti.field(ti.i32, shape=self.blocks)  # blocks holding an anchor
+        self.active = ti.field(ti.i32, shape=self.blocks)  # blocks the passes visit
         self.final = 0
         self.size = (0, 0)
         # _plane_factors of each view, computed at the view's first run and kept: the priors do not
@@ -136,14 +180,15 @@ class DepthPropagation:
                 raise ValueError(f"propagation: camera {camera.width}x{camera.height} exceeds the {name} {fw}x{fh}")
         h, w = camera.height, camera.width
         K_inv = mat3(np.linalg.inv(camera.K))
-        _seed(frame.depth, ref_slot, anchors, h, w, self.depth, self.mask)
         cfg = self.cfg
         if cfg.anchors not in ("keep", "reaverage"):
             raise ValueError(f"propagation.anchors must be 'keep' or 'reaverage', got {cfg.anchors!r}")
+        _seed(frame.depth, ref_slot, anchors, h, w, self.depth, self.mask, self.seeded)
+        _reached_blocks(self.seeded, -(-h // BLOCK), -(-w // BLOCK), -(-iterations // BLOCK), self.active)
         self._prepare_factors(priors, view, camera, K_inv)
         for t in range(iterations):
             _propagate_once(self._factors, self._allowed, view, anchors, t % 2, (t + 1) % 2, h, w,
-                            int(cfg.anchors == "reaverage"), self.depth, self.mask)
+                            int(cfg.anchors == "reaverage"), self.active, self.depth, self.mask)
         self.final = iterations % 2
         self.n_masked[None] = 0
         _count_masked(self.mask, self.final, h, w, self.n_masked)
