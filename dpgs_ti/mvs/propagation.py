@@ -32,7 +32,7 @@ from dpgs_ti.mvs.view_priors import ViewPriors, check_view
 # Side of the square pixel blocks the passes skip: after t passes the mask lies within t pixels
 # (Chebyshev) of an anchor, so a block farther than ceil(t / BLOCK) blocks from every block holding
 # an anchor stays empty and is never visited. On a DTU-like view with the object on a dark
-# background (anchors on a third of the pixels) most of the image is skipped.
+# background (anchors on a quarter of the pixels) most of the image is skipped.
 BLOCK = 8
 
 
