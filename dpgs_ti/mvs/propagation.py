@@ -154,9 +154,9 @@ class DepthPropagation:
         self.mask = ti.field(ti.i32, shape=(2, self.height, self.width))
         self.n_masked = ti.field(ti.i32, shape=())
         self.n_supervised = ti.field(ti.i32, shape=())  # L_dp's normaliser (masked pixels with enough alpha)
-        self.blocks = (-(-self.height // BLOCK), -(-self.width // BLOCK))
-        self.seeded = ti.field(ti.i32, shape=self.blocks)  # blocks holding an anchor
-        self.active = ti.field(ti.i32, shape=self.blocks)  # blocks the passes visit
+        blocks = (-(-self.height // BLOCK), -(-self.width // BLOCK))
+        self.seeded = ti.field(ti.i32, shape=blocks)  # blocks holding an anchor
+        self.active = ti.field(ti.i32, shape=blocks)  # blocks the passes visit
         self.final = 0
         self.size = (0, 0)
         # _plane_factors of each view, computed at the view's first run and kept: the priors do not
